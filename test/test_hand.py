@@ -135,7 +135,7 @@ def test_capsules_cover_the_chain_from_palm_to_tip():
     poses = primitive_poses(np.zeros(16))
     assert poses.shape == (len(PRIMITIVES), 4, 4)
     # every finger capsule's end points are joint centres or a tip: check the distal index capsule
-    i = [p.name for p in PRIMITIVES].index("fingertip->tip")
+    i = [p.name for p in PRIMITIVES].index("index:fingertip")
     half = PRIMITIVES[i].size[1]
     end = poses[i, :3, 3] + half * poses[i, :3, 1]
     np.testing.assert_allclose(end, fingertip_positions(np.zeros(16))[0], atol=1e-9)

@@ -1,4 +1,4 @@
-"""Collision primitives of the LEAP hand: one capsule per finger link and a box for the palm.
+"""Collision primitives of the LEAP hand: capsules along the finger phalanges and a box for the palm.
 
 The LEAP hand's meshes are not needed for manipulating dough; the simulator (like DexDeform with the
 Shadow hand) collides against a few analytic shapes. Each primitive is rigidly attached to one link:
@@ -6,9 +6,11 @@ Shadow hand) collides against a few analytic shapes. Each primitive is rigidly a
   * a box has half extents along its local x, y, z.
 Sizes are in metres; the simulator scales them into its unit-cube domain.
 
-Capsules run between consecutive joint centres (so they follow the chain exactly) and, for the
-distal links, out to an estimated fingertip point. Radii follow the XC330 motor bodies (about 20 mm
-wide) that form the LEAP fingers.
+The URDF's joint origins sit on the joint axes, which are offset from the finger's centre line (the MCP
+side joint is beside the finger). So the capsules are laid out on the centre line of the open hand (the
+line through the DIP joint and the fingertip frame), between the stations where each phalanx starts and
+ends, and attached to the link that carries that phalanx. Radii follow the XC330 motor bodies (about
+20 mm wide) that form the LEAP fingers.
 """
 from __future__ import annotations
 
@@ -16,18 +18,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics import JOINT_ORIGINS, LINK_INDEX, forward_kinematics
+from .kinematics import LINK_INDEX, forward_kinematics
 
 CAPSULE, BOX = 0, 1
 
+CAPSULE, BOX = 0, 1
 FINGER_RADIUS = 0.011  # m
-THUMB_RADIUS = 0.011
 # Fingertip end points in the distal link frames (the finger continues along local -y there).
 TIP_POINTS = {
     "fingertip": (0.0, -0.036, 0.0),
     "fingertip_2": (0.0, -0.036, 0.0),
     "fingertip_3": (0.0, -0.036, 0.0),
     "thumb_fingertip": (0.0, -0.044, 0.0),
+}
+# Phalanges per finger: (link that carries it, link frame where it starts, link frame or tip where it ends).
+PHALANGES = {
+    "index": (("pip", "mcp_joint", "dip"), ("dip", "dip", "fingertip"), ("fingertip", "fingertip", "tip")),
+    "middle": (("pip_2", "mcp_joint_2", "dip_2"), ("dip_2", "dip_2", "fingertip_2"),
+               ("fingertip_2", "fingertip_2", "tip")),
+    "ring": (("pip_3", "mcp_joint_3", "dip_3"), ("dip_3", "dip_3", "fingertip_3"), ("fingertip_3", "fingertip_3", "tip")),
+    "thumb": (("thumb_pip", "thumb_pip", "thumb_dip"), ("thumb_dip", "thumb_dip", "thumb_fingertip"),
+              ("thumb_fingertip", "thumb_fingertip", "tip")),
 }
 # The palm: a slab behind the MCP joints (fingers point along palm +x, the palm faces -z).
 PALM_CENTRE = (-0.047, -0.022, -0.016)
@@ -63,17 +74,24 @@ def _build_primitives() -> tuple[Primitive, ...]:
     palm = np.eye(4)
     palm[:3, 3] = PALM_CENTRE
     prims.append(Primitive("palm", "palm_lower", BOX, palm, PALM_HALF_EXTENTS))
-    for motor_id in sorted(JOINT_ORIGINS):
-        parent, child, xyz, _ = JOINT_ORIGINS[motor_id]
-        if parent == "palm_lower":
-            continue  # these segments lie inside the palm box
-        radius = THUMB_RADIUS if child.startswith("thumb") else FINGER_RADIUS
-        frame, half = _segment_frame((0.0, 0.0, 0.0), xyz)
-        prims.append(Primitive(f"{parent}->{child}", parent, CAPSULE, frame, (radius, half, 0.0)))
-    for link, tip in TIP_POINTS.items():
-        radius = THUMB_RADIUS if link.startswith("thumb") else FINGER_RADIUS
-        frame, half = _segment_frame((0.0, 0.0, 0.0), tip)
-        prims.append(Primitive(f"{link}->tip", link, CAPSULE, frame, (radius, half, 0.0)))
+    zero = forward_kinematics(np.zeros(16))  # link poses of the open hand
+    for finger, phalanges in PHALANGES.items():
+        tip_link = phalanges[-1][0]
+        # the finger's centre line: through the distal link's origin, along the finger's direction
+        tip = zero[LINK_INDEX[tip_link]] @ np.array([*TIP_POINTS[tip_link], 1.0])
+        origin = zero[LINK_INDEX[tip_link], :3, 3]
+        direction = (tip[:3] - origin) / np.linalg.norm(tip[:3] - origin)
+
+        def on_centre_line(p):
+            return origin + np.dot(p - origin, direction) * direction
+
+        for link, start, end in phalanges:
+            a = on_centre_line(zero[LINK_INDEX[start], :3, 3])
+            b = tip[:3] if end == "tip" else on_centre_line(zero[LINK_INDEX[end], :3, 3])
+            to_link = np.linalg.inv(zero[LINK_INDEX[link]])
+            a_l, b_l = (to_link @ np.append(a, 1.0))[:3], (to_link @ np.append(b, 1.0))[:3]
+            frame, half = _segment_frame(a_l, b_l)
+            prims.append(Primitive(f"{finger}:{link}", link, CAPSULE, frame, (FINGER_RADIUS, half, 0.0)))
     return tuple(prims)
 
 

@@ -1,0 +1,33 @@
+# Simulation and optimisation profiles. Every command takes --profile.
+#   quick: CPU-sized (small grid, few particles, coarser time step): a whole optimisation in minutes on 2 cores.
+#   paper: the paper's and DexDeform's settings (64^3 grid, dt 5e-5, 40 substeps per env step, 10k particles).
+# One env step is 2 ms of simulated time in both, so an action sequence means the same motion in either.
+
+common:
+  sim:
+    gravity_scale: 30.0        # DexDeform and PlasticineLab multiply the configured gravity by 30
+    ground_friction: 500.0     # >= 99 means a sticky floor, as in every DexDeform task
+    softness: 666.0            # contact softness of the hand primitives (DexDeform)
+    particle_volume: 6.1035e-5 # (1/64/2)^2 as DexDeform; density 1 (mass = volume)
+    min_singular_value: 0.05   # singular values of F are clamped here before the return mapping
+  action:
+    # Scale of a unit action per env step (DexDeform's JointVel_Fk: 0.33 * 0.002 rad per substep * 40).
+    joint_delta_rad: 0.0264
+    base_translation: 0.01     # sim units per env step
+    base_rotation_rad: 0.015   # per env step, axis-angle, applied in the world frame about the wrist
+
+quick:
+  sim:
+    n_grid: 48                 # fingers (radius 0.022 at hand scale 2) stay ~2 cells thick
+    bound: 3                   # wall thickness in grid cells (slip walls, sticky floor); floor at 3/48
+    dt: 1.0e-4
+    substeps: 20
+    particles: 2000            # per 10k-particle object of the paper profile (tasks scale by this)
+
+paper:
+  sim:
+    n_grid: 64
+    bound: 3                   # as DexDeform: floor at 3/64
+    dt: 5.0e-5
+    substeps: 40
+    particles: 10000

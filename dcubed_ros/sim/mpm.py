@@ -1,0 +1,288 @@
+"""Batched 3D MLS-MPM for elastoplastic dough, with kinematic rigid primitives, in Taichi.
+
+B independent environments share one Taichi program: every particle and grid field has a leading
+environment axis, so one kernel launch advances all of them. The physics is PlasticineLab's and
+DexDeform's:
+
+  * quadratic B-spline MLS-MPM with APIC transfers, float32, unit-cube domain;
+  * fixed-corotated elasticity, von Mises plasticity on the Hencky strain (no hardening);
+  * gravity scaled by 30, slip walls `bound` cells thick, a sticky floor;
+  * rigid primitives (capsules and boxes) that move kinematically and act on grid nodes: the node's
+    velocity relative to the moving primitive loses its inward normal part and, by Coulomb friction,
+    some of its tangential part, blended by a soft influence exp(-softness * sdf).
+
+Primitive poses are given for every substep of an env step (S + 1 poses: start and end of each substep)
+so the primitive's velocity at a node is exact for rigid motion: (T_{k+1} T_k^{-1} x - x) / dt.
+"""
+
+import numpy as np
+import taichi as ti
+
+from .svd3 import svd3
+
+from ..hand.collision import BOX, CAPSULE  # noqa: F401  (primitive kinds shared with the hand model)
+
+
+@ti.data_oriented
+class MPMBatch:
+    """Particles, grid and primitives of B environments; advance them substep by substep."""
+
+    GRID_BLOCK = 4
+    STATE = ("x", "v", "C", "F", "svd_V")  # per-particle fields that make up a restorable state
+
+    def __init__(self, n_envs: int, n_particles: int, n_grid: int, n_primitives: int, substeps: int,
+                 dt: float, gravity=(0.0, -10.0, 0.0), gravity_scale: float = 30.0, bound: int = 3,
+                 ground_friction: float = 500.0, softness: float = 666.0, particle_volume: float = 6.1035e-5,
+                 min_singular_value: float = 0.05):
+        self.B, self.N, self.n_grid, self.P, self.S = n_envs, n_particles, n_grid, max(n_primitives, 1), substeps
+        self.n_primitives = n_primitives
+        self.dt, self.dx = float(dt), 1.0 / n_grid
+        self.inv_dx = float(n_grid)
+        self.bound = int(bound)
+        self.ground_friction = float(ground_friction)
+        self.softness = float(softness)
+        self.p_vol = float(particle_volume)
+        self.p_mass = float(particle_volume)  # density 1, as DexDeform
+        self.min_sigma = float(min_singular_value)
+        self.serial_scatter = ti.lang.impl.current_cfg().arch == ti.x64 or ti.lang.impl.current_cfg().arch == ti.arm64
+
+        fb = ti.FieldsBuilder()
+        B, N, G, P = self.B, self.N, n_grid, self.P
+        self.x = ti.Vector.field(3, ti.f32)
+        self.v = ti.Vector.field(3, ti.f32)
+        self.C = ti.Matrix.field(3, 3, ti.f32)
+        self.F = ti.Matrix.field(3, 3, ti.f32)
+        self.affine = ti.Matrix.field(3, 3, ti.f32)  # scratch: stress + APIC term of the current substep
+        self.svd_V = ti.Matrix.field(3, 3, ti.f32)  # last substep's right singular vectors (warm start)
+        fb.dense(ti.ij, (B, N)).place(self.x, self.v, self.C, self.F, self.affine, self.svd_V)
+        self.grid_v = ti.Vector.field(3, ti.f32)
+        self.grid_m = ti.field(ti.f32)
+        # A sparse grid of 4^3-node blocks: p2g activates only the blocks near particles, so clearing and the
+        # grid update cost what the dough occupies, not the whole domain (a 6-15x saving on the CPU).
+        if G % self.GRID_BLOCK:
+            raise ValueError(f"n_grid must be a multiple of {self.GRID_BLOCK}, got {G}")
+        self.grid_blocks = fb.dense(ti.i, B).pointer(ti.jkl, G // self.GRID_BLOCK)
+        self.grid_blocks.dense(ti.jkl, self.GRID_BLOCK).place(self.grid_v, self.grid_m)
+        # material per environment: mu, lambda, yield stress
+        self.mu = ti.field(ti.f32)
+        self.lam = ti.field(ti.f32)
+        self.yield_stress = ti.field(ti.f32)
+        self.gravity = ti.Vector.field(3, ti.f32)
+        fb.dense(ti.i, B).place(self.mu, self.lam, self.yield_stress, self.gravity)
+        # primitives: geometry per primitive, friction per primitive, poses per substep boundary and env
+        self.prim_kind = ti.field(ti.i32)
+        self.prim_size = ti.Vector.field(3, ti.f32)
+        self.prim_mu = ti.field(ti.f32)
+        fb.dense(ti.i, P).place(self.prim_kind, self.prim_size, self.prim_mu)
+        self.prim_R = ti.Matrix.field(3, 3, ti.f32)
+        self.prim_t = ti.Vector.field(3, ti.f32)
+        fb.dense(ti.ijk, (self.S + 1, B, P)).place(self.prim_R, self.prim_t)
+        self._tree = fb.finalize()
+        self.set_gravity(np.asarray(gravity, dtype=np.float32) * gravity_scale)
+
+    def destroy(self):
+        """Free the Taichi memory of this batch (fields cannot be used afterwards)."""
+        if self._tree is not None:
+            self._tree.destroy()
+            self._tree = None
+
+    # ------------------------------------------------------------------ set-up
+    def set_gravity(self, g):
+        g = np.broadcast_to(np.asarray(g, dtype=np.float32), (self.B, 3))
+        self.gravity.from_numpy(np.ascontiguousarray(g))
+
+    def set_material(self, youngs_modulus, poisson_ratio, yield_stress):
+        E = np.broadcast_to(np.asarray(youngs_modulus, dtype=np.float64), (self.B,))
+        nu = np.broadcast_to(np.asarray(poisson_ratio, dtype=np.float64), (self.B,))
+        ys = np.broadcast_to(np.asarray(yield_stress, dtype=np.float64), (self.B,))
+        self.mu.from_numpy((E / (2 * (1 + nu))).astype(np.float32))
+        self.lam.from_numpy((E * nu / ((1 + nu) * (1 - 2 * nu))).astype(np.float32))
+        self.yield_stress.from_numpy(ys.astype(np.float32))
+
+    def set_primitive_geometry(self, kinds, sizes, friction):
+        kinds = np.zeros(self.P, np.int32) if len(kinds) == 0 else np.asarray(kinds, np.int32)
+        sizes = np.zeros((self.P, 3), np.float32) if len(sizes) == 0 else np.asarray(sizes, np.float32)
+        self.prim_kind.from_numpy(kinds)
+        self.prim_size.from_numpy(sizes)
+        self.prim_mu.from_numpy(np.broadcast_to(np.asarray(friction, np.float32), (self.P,)).copy())
+
+    def set_primitive_poses(self, R: np.ndarray, t: np.ndarray):
+        """Poses for the S + 1 substep boundaries of the next env step: R (S+1, B, P, 3, 3), t (S+1, B, P, 3)."""
+        if self.n_primitives == 0:
+            return
+        self.prim_R.from_numpy(np.ascontiguousarray(R, dtype=np.float32))
+        self.prim_t.from_numpy(np.ascontiguousarray(t, dtype=np.float32))
+
+    # ------------------------------------------------------------------ state
+    def set_particles(self, x: np.ndarray):
+        """Reset every environment's particles to rest at positions x (B, N, 3) or (N, 3)."""
+        x = np.broadcast_to(np.asarray(x, dtype=np.float32), (self.B, self.N, 3))
+        self.x.from_numpy(np.ascontiguousarray(x))
+        self.v.fill(0.0)
+        self.C.fill(0.0)
+        self._reset_F()
+
+    @ti.kernel
+    def _reset_F(self):
+        for b, p in self.F:
+            self.F[b, p] = ti.Matrix.identity(ti.f32, 3)
+            self.svd_V[b, p] = ti.Matrix.identity(ti.f32, 3)
+
+    def get_state(self) -> dict:
+        return {name: getattr(self, name).to_numpy() for name in self.STATE}
+
+    def set_state(self, state: dict):
+        for name in self.STATE:
+            arr = np.ascontiguousarray(state[name], dtype=np.float32)
+            getattr(self, name).from_numpy(arr)
+
+    # ------------------------------------------------------------------ physics
+    @ti.func
+    def primitive_sdf(self, kind, size, q):
+        """Signed distance and outward normal of a primitive at local point q."""
+        d = 0.0
+        n = ti.Vector([0.0, 1.0, 0.0])
+        if kind == CAPSULE:  # segment along local y from -size[1] to size[1], radius size[0]
+            c = ti.Vector([0.0, ti.math.clamp(q[1], -size[1], size[1]), 0.0])
+            r = q - c
+            rn = r.norm(1e-12)
+            d = rn - size[0]
+            n = r / rn
+        else:  # box with half extents `size`
+            qa = ti.abs(q) - size
+            outside = ti.max(qa, 0.0)
+            on = outside.norm(1e-12)
+            inside = ti.min(ti.max(qa[0], ti.max(qa[1], qa[2])), 0.0)
+            d = on + inside
+            if on > 1e-9:
+                n = outside / on * ti.math.sign(q)
+            else:  # inside: normal of the nearest face
+                axis = 0
+                if qa[1] > qa[axis]:
+                    axis = 1
+                if qa[2] > qa[axis]:
+                    axis = 2
+                n = ti.Vector([0.0, 0.0, 0.0])
+                n[axis] = 1.0 if q[axis] >= 0 else -1.0
+        return d, n
+
+    def clear_grid(self):
+        self.grid_blocks.deactivate_all()
+
+    @ti.kernel
+    def update_stress(self):
+        """F <- (I + dt C) F, the von Mises return mapping on the Hencky strain, and the APIC affine term."""
+        for b, p in self.x:
+            F = (ti.Matrix.identity(ti.f32, 3) + self.dt * self.C[b, p]) @ self.F[b, p]
+            U, sig, V = svd3(F, self.svd_V[b, p])
+            self.svd_V[b, p] = V
+            eps = ti.log(ti.max(sig, self.min_sigma))
+            eps_hat = eps - eps.sum() / 3.0
+            eps_hat_norm = eps_hat.norm(1e-12)
+            mu, lam = self.mu[b], self.lam[b]
+            dgamma = eps_hat_norm - self.yield_stress[b] / (2.0 * mu)
+            if dgamma > 0:
+                eps -= dgamma / eps_hat_norm * eps_hat
+            sig_new = ti.exp(eps)
+            F = U @ ti.Matrix([[sig_new[0], 0.0, 0.0], [0.0, sig_new[1], 0.0], [0.0, 0.0, sig_new[2]]]) @ V.transpose()
+            self.F[b, p] = F
+            J = sig_new[0] * sig_new[1] * sig_new[2]
+            R = U @ V.transpose()
+            stress = 2.0 * mu * (F - R) @ F.transpose() + ti.Matrix.identity(ti.f32, 3) * lam * J * (J - 1.0)
+            stress = (-self.dt * self.p_vol * 4.0 * self.inv_dx * self.inv_dx) * stress
+            self.affine[b, p] = stress + self.p_mass * self.C[b, p]
+
+    @ti.kernel
+    def p2g(self):
+        """Scatter particle momentum and mass to the grid.
+
+        On the CPU this loop runs serially: Taichi then turns its atomic adds into plain ones, which is
+        several times faster than two threads contending on atomics. On a GPU it runs in parallel.
+        """
+        ti.loop_config(serialize=self.serial_scatter)
+        for I in range(self.B * self.N):
+            b, p = I // self.N, I % self.N
+            Xp = self.x[b, p] * self.inv_dx
+            base = ti.cast(Xp - 0.5, ti.i32)
+            fx = Xp - ti.cast(base, ti.f32)
+            w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
+            affine = self.affine[b, p]
+            mv = self.p_mass * self.v[b, p]
+            for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
+                offset = ti.Vector([i, j, k])
+                dpos = (ti.cast(offset, ti.f32) - fx) * self.dx
+                weight = w[i][0] * w[j][1] * w[k][2]
+                node = base + offset
+                self.grid_v[b, node[0], node[1], node[2]] += weight * (mv + affine @ dpos)
+                self.grid_m[b, node[0], node[1], node[2]] += weight * self.p_mass
+
+    @ti.kernel
+    def grid_op(self, s: ti.i32):
+        """Momentum -> velocity, gravity, primitive contact (substep s), walls and floor."""
+        for b, i, j, k in self.grid_m:
+            m = self.grid_m[b, i, j, k]
+            if m > 0:
+                v = self.grid_v[b, i, j, k] / m + self.dt * self.gravity[b]
+                xg = ti.Vector([i, j, k]) * self.dx
+                for pi in range(self.n_primitives):
+                    R0 = self.prim_R[s, b, pi]
+                    t0 = self.prim_t[s, b, pi]
+                    q = R0.transpose() @ (xg - t0)
+                    d, n_local = self.primitive_sdf(self.prim_kind[pi], self.prim_size[pi], q)
+                    influence = ti.min(ti.exp(-d * self.softness), 1.0)
+                    if d <= 0 or influence > 0.1:
+                        x_next = self.prim_R[s + 1, b, pi] @ q + self.prim_t[s + 1, b, pi]
+                        bv = (x_next - xg) / self.dt
+                        normal = R0 @ n_local
+                        rel = v - bv
+                        rel_n = rel.dot(normal)
+                        new_rel = rel
+                        if rel_n < 0:  # approaching the surface: drop the normal part, apply friction
+                            tang = rel - rel_n * normal
+                            tang_norm = tang.norm(1e-12)
+                            new_rel = tang * ti.max(1.0 + self.prim_mu[pi] * rel_n / tang_norm, 0.0)
+                        v = bv + rel * (1.0 - influence) + new_rel * influence
+                I = ti.Vector([i, j, k])
+                for d in ti.static(range(3)):
+                    if I[d] < self.bound and v[d] < 0:
+                        if d == 1 and self.ground_friction >= 99.0:
+                            v = ti.Vector([0.0, 0.0, 0.0])
+                        else:
+                            v[d] = 0.0
+                    if I[d] > self.n_grid - self.bound and v[d] > 0:
+                        v[d] = 0.0
+                self.grid_v[b, i, j, k] = v
+
+    @ti.kernel
+    def g2p(self):
+        lo = self.bound * self.dx
+        hi = 1.0 - self.bound * self.dx
+        for b, p in self.x:
+            Xp = self.x[b, p] * self.inv_dx
+            base = ti.cast(Xp - 0.5, ti.i32)
+            fx = Xp - ti.cast(base, ti.f32)
+            w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
+            new_v = ti.Vector.zero(ti.f32, 3)
+            new_C = ti.Matrix.zero(ti.f32, 3, 3)
+            for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
+                offset = ti.Vector([i, j, k])
+                dpos = ti.cast(offset, ti.f32) - fx
+                gv = self.grid_v[b, base[0] + i, base[1] + j, base[2] + k]
+                weight = w[i][0] * w[j][1] * w[k][2]
+                new_v += weight * gv
+                new_C += 4.0 * self.inv_dx * weight * gv.outer_product(dpos)
+            self.v[b, p] = new_v
+            self.C[b, p] = new_C
+            self.x[b, p] = ti.math.clamp(self.x[b, p] + self.dt * new_v, lo, hi)
+
+    def substep(self, s: int):
+        self.clear_grid()
+        self.update_stress()
+        self.p2g()
+        self.grid_op(s)
+        self.g2p()
+
+    def advance(self):
+        """One env step: S substeps through the primitive poses set for it."""
+        for s in range(self.S):
+            self.substep(s)

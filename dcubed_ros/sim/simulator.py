@@ -1,0 +1,158 @@
+"""The simulator optimisers talk to: B environments of dough and LEAP hands, stepped by actions.
+
+    sim = Simulator(scene, n_envs=8, profile="quick")
+    sim.reset()
+    final = sim.rollout(actions)        # actions (B, T, action_dim) in [-1, 1] -> particles (B, N, 3)
+    state = sim.get_state()             # branch: set_state(state) puts one saved state in every env
+
+Actions are clipped to [-1, 1] (as DexDeform does); NaN or infinite actions, or a wrong shape, are refused
+before any kernel runs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import config
+from . import backend
+from .hand_rig import HandPlacement, HandRig
+
+
+@dataclass
+class Scene:
+    """Everything that defines one task's initial state (shared by all B environments)."""
+    particles: np.ndarray  # (N, 3) float32 in the unit cube
+    youngs_modulus: float = 4000.0
+    poisson_ratio: float = 0.2
+    yield_stress: float = 250.0
+    gravity: tuple = (0.0, -10.0, 0.0)  # before the x30 scale
+    hands: list[HandPlacement] = field(default_factory=list)
+    hand_scale: float = 2.0
+    hand_friction: float = 0.9
+    fixed_base: bool = False
+    name: str = "scene"
+
+
+class Simulator:
+    def __init__(self, scene: Scene, n_envs: int = 1, profile: str = "quick", arch: str | None = None,
+                 sim_overrides: dict | None = None):
+        from .mpm import MPMBatch  # Taichi kernels are defined on import; start the backend first
+
+        self.arch = backend.init(arch)
+        settings = config.profile(profile)
+        sim_cfg = config.deep_update(settings["sim"], sim_overrides or {})
+        act_cfg = settings["action"]
+        self.profile, self.scene, self.B = profile, scene, int(n_envs)
+        self.substeps = int(sim_cfg["substeps"])
+        self.dt = float(sim_cfg["dt"])
+        particles = np.asarray(scene.particles, dtype=np.float32)
+        if particles.ndim != 2 or particles.shape[1] != 3 or len(particles) == 0:
+            raise ValueError(f"scene particles must be (N, 3) with N > 0, got {particles.shape}")
+        self.N = len(particles)
+        self.hands = HandRig(self.B, scene.hands, scene.hand_scale, scene.fixed_base, self.substeps,
+                             act_cfg["joint_delta_rad"], act_cfg["base_translation"], act_cfg["base_rotation_rad"])
+        self.mpm = MPMBatch(self.B, self.N, int(sim_cfg["n_grid"]), self.hands.n_primitives, self.substeps,
+                            self.dt, scene.gravity, sim_cfg["gravity_scale"], sim_cfg["bound"],
+                            sim_cfg["ground_friction"], sim_cfg["softness"], sim_cfg["particle_volume"],
+                            sim_cfg["min_singular_value"])
+        self.mpm.set_material(scene.youngs_modulus, scene.poisson_ratio, scene.yield_stress)
+        self.mpm.set_primitive_geometry(self.hands.prim_kind, self.hands.prim_size, scene.hand_friction)
+        self.n_grid = self.mpm.n_grid
+        self.steps_taken = 0
+        self.reset()
+
+    @property
+    def action_dim(self) -> int:
+        return self.hands.action_dim
+
+    def close(self):
+        self.mpm.destroy()
+
+    # ------------------------------------------------------------------ state
+    def reset(self):
+        self.mpm.set_particles(self.scene.particles)
+        self.hands.reset()
+        self.steps_taken = 0
+
+    def get_state(self) -> dict:
+        """Particles and hands of all B environments (numpy copies)."""
+        s = self.mpm.get_state()
+        s.update({"hand_" + k: v for k, v in self.hands.get_state().items()})
+        return s
+
+    def set_state(self, state: dict):
+        """Restore a saved state; a state saved with one environment (leading axis 1) fills all B."""
+        parts = {}
+        for k in self.mpm.STATE:
+            a = np.asarray(state[k])
+            parts[k] = np.broadcast_to(a, (self.B,) + a.shape[1:])
+        self.mpm.set_state(parts)
+        self.hands.set_state({k: state["hand_" + k] for k in ("q", "base_R", "base_t")})
+
+    @staticmethod
+    def select(state: dict, env: int) -> dict:
+        """One environment of a saved state, kept with a leading axis of 1 (to broadcast with set_state)."""
+        return {k: v[env:env + 1].copy() for k, v in state.items()}
+
+    def particles(self) -> np.ndarray:
+        return self.mpm.x.to_numpy()
+
+    # ------------------------------------------------------------------ stepping
+    def check_actions(self, actions, n_steps: int | None = None) -> np.ndarray:
+        """Validate and clip actions shaped (B, T, A) (or (B, A) for one step); errors say what is wrong."""
+        a = np.asarray(actions, dtype=np.float64)
+        if a.ndim == 2 and n_steps is None:
+            a = a[:, None, :]
+        if a.ndim != 3 or a.shape[0] != self.B or a.shape[2] != self.action_dim:
+            raise ValueError(f"actions must be shaped (B={self.B}, T, {self.action_dim}) for {len(self.scene.hands)} "
+                             f"hand(s){' with a fixed base' if self.scene.fixed_base else ''}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            env, step, dim = np.argwhere(~np.isfinite(a))[0]
+            raise ValueError(f"non-finite action (env {env}, step {step}, dim {dim}): {a[env, step, dim]}")
+        return np.clip(a, -1.0, 1.0)
+
+    def step(self, actions):
+        """One env step for all B environments with actions (B, A)."""
+        a = self.check_actions(actions)
+        self._step(a[:, 0])
+
+    def _step(self, a: np.ndarray):
+        if self.hands.n_primitives:
+            R, t = self.hands.step(a)
+            self.mpm.set_primitive_poses(R, t)
+        self.mpm.advance()
+        self.steps_taken += 1
+
+    def rollout(self, actions, record_every: int = 0, callback=None):
+        """Run actions (B, T, A) from the current state.
+
+        Returns the final particles (B, N, 3); with record_every=k also a list of particle arrays after every
+        k-th step (and the last). `callback(step, sim)` runs after each step (progress bars, rendering).
+        """
+        a = self.check_actions(actions, n_steps=np.shape(actions)[1] if np.ndim(actions) == 3 else None)
+        frames = []
+        for i in range(a.shape[1]):
+            self._step(a[:, i])
+            if callback is not None:
+                callback(i, self)
+            if record_every and ((i + 1) % record_every == 0 or i + 1 == a.shape[1]):
+                frames.append(self.particles())
+        final = self.particles()
+        if not np.all(np.isfinite(final)):
+            raise FloatingPointError(f"simulation became non-finite in scene {self.scene.name!r}")
+        return (final, frames) if record_every else final
+
+    def primitive_poses(self):
+        """Current hand primitive poses (B, H*P, 3, 3) and (B, H*P, 3): for rendering and tests."""
+        return self.hands.current_poses()
+
+    def render(self, env: int = 0, views=("front", "top"), size=(400, 400), title: str | None = None):
+        """An image (BGR uint8) of environment `env`: dough and hand from fixed cameras."""
+        from .render import render_views
+
+        prim = None
+        if self.hands.n_primitives:
+            R, t = self.primitive_poses()
+            prim = (R[env], t[env], self.hands.prim_kind, self.hands.prim_size)
+        return render_views(self.particles()[env], prim, views, size, title)
