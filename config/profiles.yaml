@@ -10,6 +10,9 @@ common:
     softness: 666.0            # contact softness of the hand primitives (DexDeform)
     particle_volume: 6.1035e-5 # (1/64/2)^2 as DexDeform; density 1 (mass = volume)
     min_singular_value: 0.05   # singular values of F are clamped here before the return mapping
+    # Grid nodes this close to a hand primitive (in cells) count as touching it. 0 is DexDeform's contact, which
+    # lets ~1% of the dough lag inside a finger pushed in at full speed.
+    contact_margin_cells: 0.3
   action:
     # Scale of a unit action per env step (DexDeform's JointVel_Fk: 0.33 * 0.002 rad per substep * 40).
     joint_delta_rad: 0.0264

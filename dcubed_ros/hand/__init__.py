@@ -17,7 +17,10 @@ __all__ = [
 
 
 def fingertip_positions(q, side: str = "right"):
-    """Fingertip points (..., 4, 3) in the palm frame, in FINGERS order (index, middle, ring, thumb)."""
+    """Fingertip points (..., 4, 3) in the palm frame, in FINGERS order (index, middle, ring, thumb).
+
+    Each is the centre of the fingertip capsule's rounded end; the surface lies FINGER_RADIUS beyond it.
+    """
     import numpy as np
 
     from .collision import TIP_POINTS

@@ -33,7 +33,7 @@ class MPMBatch:
     def __init__(self, n_envs: int, n_particles: int, n_grid: int, n_primitives: int, substeps: int,
                  dt: float, gravity=(0.0, -10.0, 0.0), gravity_scale: float = 30.0, bound: int = 3,
                  ground_friction: float = 500.0, softness: float = 666.0, particle_volume: float = 6.1035e-5,
-                 min_singular_value: float = 0.05):
+                 min_singular_value: float = 0.05, contact_margin_cells: float = 0.0):
         self.B, self.N, self.n_grid, self.P, self.S = n_envs, n_particles, n_grid, max(n_primitives, 1), substeps
         self.n_primitives = n_primitives
         self.dt, self.dx = float(dt), 1.0 / n_grid
@@ -44,6 +44,9 @@ class MPMBatch:
         self.p_vol = float(particle_volume)
         self.p_mass = float(particle_volume)  # density 1, as DexDeform
         self.min_sigma = float(min_singular_value)
+        # Grid contact acts on nodes, so dough between a node outside and a node inside a fast primitive lags
+        # behind its surface; treating nodes within this margin as touching keeps particles outside.
+        self.contact_margin = float(contact_margin_cells) * self.dx
         self.serial_scatter = ti.lang.impl.current_cfg().arch == ti.x64 or ti.lang.impl.current_cfg().arch == ti.arm64
 
         fb = ti.FieldsBuilder()
@@ -229,6 +232,7 @@ class MPMBatch:
                     t0 = self.prim_t[s, b, pi]
                     q = R0.transpose() @ (xg - t0)
                     d, n_local = self.primitive_sdf(self.prim_kind[pi], self.prim_size[pi], q)
+                    d -= self.contact_margin  # nodes this close already move with the surface (see __init__)
                     influence = ti.min(ti.exp(-d * self.softness), 1.0)
                     if d <= 0 or influence > 0.1:
                         x_next = self.prim_R[s + 1, b, pi] @ q + self.prim_t[s + 1, b, pi]

@@ -55,7 +55,7 @@ class Simulator:
         self.mpm = MPMBatch(self.B, self.N, int(sim_cfg["n_grid"]), self.hands.n_primitives, self.substeps,
                             self.dt, scene.gravity, sim_cfg["gravity_scale"], sim_cfg["bound"],
                             sim_cfg["ground_friction"], sim_cfg["softness"], sim_cfg["particle_volume"],
-                            sim_cfg["min_singular_value"])
+                            sim_cfg["min_singular_value"], sim_cfg["contact_margin_cells"])
         self.mpm.set_material(scene.youngs_modulus, scene.poisson_ratio, scene.yield_stress)
         self.mpm.set_primitive_geometry(self.hands.prim_kind, self.hands.prim_size, scene.hand_friction)
         self.n_grid = self.mpm.n_grid
