@@ -12,6 +12,8 @@ package_name = "dcubed_ros"
 
 # `ros2 run dcubed_ros <exe>` looks for executables in <prefix>/lib/dcubed_ros/. pip ignores setup.cfg's
 # install_scripts, so the node launchers also travel as data files (pip keeps their executable bit).
+# setuptools' editable install (pip install -e) leaves data_files out; tools/setup_env.sh installs them
+# with `setup.py install_data`. Under colcon the console scripts of the same names land there last.
 NODE_LAUNCHERS = sorted(glob("scripts/*"))
 
 ROS_WHEELS = [

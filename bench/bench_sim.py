@@ -1,0 +1,75 @@
+"""Simulator throughput: particle-substeps per second for B = 1, 8, 32 on the fold scene with one hand.
+
+Prints, in one run: per profile (quick and paper particle counts and grids) and batch size, the time per
+env step and particle-substeps/s with the hand colliding with the dough, and the batch speed-up of one B=8
+rollout over eight B=1 rollouts. Figures, not pass/fail.
+
+    .venv/bin/python bench/bench_sim.py [--arch cpu|cuda] [--profiles quick,paper] [--batches 1,8,32]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+
+from dcubed_ros import config
+from dcubed_ros.sim import Simulator
+from dcubed_ros.sim.demos import fold_disc_actions, fold_disc_scene
+
+
+def timed_rollout(sim: Simulator, actions: np.ndarray, warmup: int) -> float:
+    """Seconds per env step, after `warmup` steps (which include Taichi's compilation)."""
+    sim.reset()
+    sim.rollout(actions[:, :warmup])
+    start = time.perf_counter()
+    sim.rollout(actions[:, warmup:])
+    sim.particles()  # forces completion on asynchronous backends
+    return (time.perf_counter() - start) / (actions.shape[1] - warmup)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--arch", default="auto")
+    ap.add_argument("--profiles", default="quick,paper")
+    ap.add_argument("--batches", default="1,8,32")
+    ap.add_argument("--steps", type=int, default=0, help="timed env steps per run (default: by profile)")
+    ap.add_argument("--json", help="also write the figures to this JSON file")
+    args = ap.parse_args()
+    batches = [int(b) for b in args.batches.split(",")]
+    results = []
+    for profile in args.profiles.split(","):
+        cfg = config.profile(profile)["sim"]
+        n = int(cfg["particles"])
+        steps = args.steps or (6 if profile == "quick" else 2)
+        warmup = 12  # the fold scene's fingers reach the dough from the first steps; skip compile + settling
+        scene = fold_disc_scene(n)
+        per_step = {}
+        for B in batches:
+            sim = Simulator(scene, n_envs=B, profile=profile, arch=args.arch)
+            actions = np.broadcast_to(fold_disc_actions(150, sim.action_dim)[None, 20:20 + warmup + steps],
+                                      (B, warmup + steps, sim.action_dim))
+            sec = timed_rollout(sim, np.ascontiguousarray(actions), warmup)
+            per_step[B] = sec
+            rate = B * n * sim.substeps / sec
+            row = dict(profile=profile, arch=sim.arch, B=B, particles=n, grid=sim.n_grid, substeps=sim.substeps,
+                       s_per_env_step=sec, env_steps_per_s=B / sec, particle_substeps_per_s=rate)
+            results.append(row)
+            print(f"{profile:5s} {sim.arch:4s} B={B:3d}  N={n:6d}  grid={sim.n_grid}^3  substeps={sim.substeps}: "
+                  f"{sec * 1e3:8.1f} ms per env step (all B)  {B / sec:7.1f} env-steps/s  "
+                  f"{rate / 1e6:7.2f} M particle-substeps/s", flush=True)
+            sim.close()
+        if 1 in per_step and 8 in per_step:
+            speedup = 8 * per_step[1] / per_step[8]
+            results.append(dict(profile=profile, batch_speedup_B8_vs_8xB1=speedup))
+            print(f"{profile:5s} batch speed-up: one B=8 rollout is {speedup:.2f}x faster than eight B=1 rollouts")
+    print(f"machine: {platform.processor() or platform.machine()}, {platform.python_version()}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

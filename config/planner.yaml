@@ -1,0 +1,14 @@
+# Parameters of the planner node: ros2 run dcubed_ros planner --ros-args --params-file config/planner.yaml
+planner:
+  ros__parameters:
+    task: folding              # one of the six tasks
+    goal_index: 0              # which stored goal shape of the task
+    method: dcubed             # dcubed or a baseline
+    profile: quick             # quick (CPU, minutes on 2 cores) or paper (GPU, the paper's settings)
+    seed: 0
+    budget: 0                  # simulator evaluations; 0 = the profile's default
+    plan_on_start: true        # plan once at start-up (otherwise wait for a Plan action goal)
+    output_dir: runs           # where trajectories, progress and renders of each run are written
+    step_duration_s: 0.05      # real time per env step: time_from_start = step * step_duration_s
+    trajectory_topic: /dcubed/trajectory   # trajectory_msgs/JointTrajectory, transient local
+    progress_topic: /dcubed/progress       # dcubed_msgs/OptimisationProgress

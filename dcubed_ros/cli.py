@@ -1,0 +1,91 @@
+"""The `dcubed` command: one entry point for the library's jobs (each subcommand explains itself with --help)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _add_common(p: argparse.ArgumentParser):
+    p.add_argument("--profile", default="quick", choices=["quick", "paper"],
+                   help="simulation settings: quick (CPU-sized) or paper (the paper's; for a GPU). Default: quick")
+    p.add_argument("--arch", default="auto", choices=["auto", "cpu", "cuda"],
+                   help="Taichi backend; auto picks cuda when a GPU is usable. Default: auto")
+
+
+def cmd_render(args) -> int:
+    """Roll out an action sequence in the simulator and write a video of it."""
+    from tqdm import tqdm
+
+    from .sim import Simulator
+    from .sim.demos import SCENES
+    from .sim.render import write_video
+    from . import config
+
+    if args.scene not in SCENES:
+        print(f"dcubed render: unknown scene {args.scene!r}; choose from {', '.join(SCENES)}", file=sys.stderr)
+        return 2
+    make_scene, scripted = SCENES[args.scene]
+    particles = int(config.profile(args.profile)["sim"]["particles"] * args.particle_factor)
+    sim = Simulator(make_scene(particles), n_envs=1, profile=args.profile, arch=args.arch)
+    if args.actions:
+        path = Path(args.actions)
+        if not path.is_file():
+            print(f"dcubed render: action file {path} does not exist", file=sys.stderr)
+            return 2
+        actions = np.load(path)
+        if actions.ndim == 2:
+            actions = actions[None]
+    else:
+        actions = scripted(args.steps, sim.action_dim)[None]
+    try:
+        actions = sim.check_actions(actions, n_steps=actions.shape[1])
+    except ValueError as e:
+        print(f"dcubed render: {path if args.actions else 'actions'}: {e}", file=sys.stderr)
+        return 2
+    views = tuple(args.views.split(","))
+    frames = [sim.render(views=views, title=f"{args.scene} step 0")]
+    bar = tqdm(total=actions.shape[1], desc=f"rollout ({sim.arch})", unit="step")
+
+    def on_step(i, s):
+        bar.update(1)
+        if (i + 1) % args.every == 0 or i + 1 == actions.shape[1]:
+            frames.append(s.render(views=views, title=f"{args.scene} step {i + 1}"))
+
+    sim.rollout(actions, callback=on_step)
+    bar.close()
+    out = write_video(frames, args.out, fps=args.fps)
+    print(f"wrote {out} ({len(frames)} frames, {actions.shape[1]} env steps, {sim.N} particles, {args.profile} profile)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dcubed", description=(
+        "D-Cubed for a LEAP hand: latent-diffusion trajectory optimisation of dexterous deformable manipulation "
+        "against a batched MPM simulator."))
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p = sub.add_parser("render", help="roll out actions in the simulator and write an MP4/GIF",
+                       description=cmd_render.__doc__ + " Without --actions the scene's scripted demonstration runs.")
+    p.add_argument("--scene", default="fold-demo", help="scene to simulate (default: fold-demo)")
+    p.add_argument("--actions", help=".npy action sequence shaped (T, A) or (1, T, A), values in [-1, 1]")
+    p.add_argument("--steps", type=int, default=150, help="length of the scripted demonstration (default: 150)")
+    p.add_argument("--out", default="runs/render/fold-demo.mp4", help="output .mp4 or .gif (default: %(default)s)")
+    p.add_argument("--views", default="side,front", help="comma-separated cameras: front, side, top")
+    p.add_argument("--every", type=int, default=3, help="render every k-th env step (default: 3)")
+    p.add_argument("--fps", type=int, default=15)
+    p.add_argument("--particle-factor", type=float, default=1.0,
+                   help="multiply the profile's particle count (default: 1.0)")
+    _add_common(p)
+    p.set_defaults(func=cmd_render)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
