@@ -62,7 +62,6 @@ def test_mass_is_conserved_on_the_grid(fresh):
     sim.rollout(press_actions(sim, 3, 0, 0))
     # after a substep's p2g the grid holds exactly the particles' mass (B-spline weights sum to one)
     sim.mpm.clear_grid()
-    sim.mpm.update_stress()
     sim.mpm.p2g()
     grid_mass = sim.mpm.grid_m.to_numpy().reshape(sim.B, -1).sum(1)
     np.testing.assert_allclose(grid_mass, sim.N * sim.mpm.p_mass, rtol=1e-4)

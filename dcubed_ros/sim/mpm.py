@@ -28,7 +28,9 @@ class MPMBatch:
     """Particles, grid and primitives of B environments; advance them substep by substep."""
 
     GRID_BLOCK = 4
-    STATE = ("x", "v", "C", "F", "svd_V")  # per-particle fields that make up a restorable state
+    # Per-particle fields that make up a restorable state. `affine` (the stress term for the next p2g, computed
+    # at the end of the last g2p) is part of it so a restored state continues bit for bit.
+    STATE = ("x", "v", "C", "F", "svd_V", "affine")
 
     def __init__(self, n_envs: int, n_particles: int, n_grid: int, n_primitives: int, substeps: int,
                  dt: float, gravity=(0.0, -10.0, 0.0), gravity_scale: float = 30.0, bound: int = 3,
@@ -55,7 +57,7 @@ class MPMBatch:
         self.v = ti.Vector.field(3, ti.f32)
         self.C = ti.Matrix.field(3, 3, ti.f32)
         self.F = ti.Matrix.field(3, 3, ti.f32)
-        self.affine = ti.Matrix.field(3, 3, ti.f32)  # scratch: stress + APIC term of the current substep
+        self.affine = ti.Matrix.field(3, 3, ti.f32)  # stress + APIC term for the next p2g
         self.svd_V = ti.Matrix.field(3, 3, ti.f32)  # last substep's right singular vectors (warm start)
         fb.dense(ti.ij, (B, N)).place(self.x, self.v, self.C, self.F, self.affine, self.svd_V)
         self.grid_v = ti.Vector.field(3, ti.f32)
@@ -130,6 +132,7 @@ class MPMBatch:
         for b, p in self.F:
             self.F[b, p] = ti.Matrix.identity(ti.f32, 3)
             self.svd_V[b, p] = ti.Matrix.identity(ti.f32, 3)
+            self.affine[b, p] = ti.Matrix.zero(ti.f32, 3, 3)  # at rest: F = I, C = 0
 
     def get_state(self) -> dict:
         return {name: getattr(self, name).to_numpy() for name in self.STATE}
@@ -172,28 +175,30 @@ class MPMBatch:
     def clear_grid(self):
         self.grid_blocks.deactivate_all()
 
-    @ti.kernel
-    def update_stress(self):
-        """F <- (I + dt C) F, the von Mises return mapping on the Hencky strain, and the APIC affine term."""
-        for b, p in self.x:
-            F = (ti.Matrix.identity(ti.f32, 3) + self.dt * self.C[b, p]) @ self.F[b, p]
-            U, sig, V = svd3(F, self.svd_V[b, p])
-            self.svd_V[b, p] = V
-            eps = ti.log(ti.max(sig, self.min_sigma))
-            eps_hat = eps - eps.sum() / 3.0
-            eps_hat_norm = eps_hat.norm(1e-12)
-            mu, lam = self.mu[b], self.lam[b]
-            dgamma = eps_hat_norm - self.yield_stress[b] / (2.0 * mu)
+    @ti.func
+    def update_deformation(self, b, p, C):
+        """F <- (I + dt C) F, the von Mises return mapping on the Hencky strain, and the particle's APIC term
+        for the next p2g (stress + mass * C). Runs at the end of g2p, so each particle is read once a substep."""
+        F = (ti.Matrix.identity(ti.f32, 3) + self.dt * C) @ self.F[b, p]
+        U, sig, V = svd3(F, self.svd_V[b, p])
+        self.svd_V[b, p] = V
+        eps = ti.log(ti.max(sig, self.min_sigma))
+        eps_hat = eps - eps.sum() / 3.0
+        eps_hat_norm = eps_hat.norm(1e-12)
+        mu, lam = self.mu[b], self.lam[b]
+        dgamma = eps_hat_norm - self.yield_stress[b] / (2.0 * mu)
+        sig_new = ti.max(sig, self.min_sigma)
+        if dgamma > 0 or sig.min() < self.min_sigma:  # plastic flow (or a clamped singular value): project F
             if dgamma > 0:
                 eps -= dgamma / eps_hat_norm * eps_hat
             sig_new = ti.exp(eps)
             F = U @ ti.Matrix([[sig_new[0], 0.0, 0.0], [0.0, sig_new[1], 0.0], [0.0, 0.0, sig_new[2]]]) @ V.transpose()
-            self.F[b, p] = F
-            J = sig_new[0] * sig_new[1] * sig_new[2]
-            R = U @ V.transpose()
-            stress = 2.0 * mu * (F - R) @ F.transpose() + ti.Matrix.identity(ti.f32, 3) * lam * J * (J - 1.0)
-            stress = (-self.dt * self.p_vol * 4.0 * self.inv_dx * self.inv_dx) * stress
-            self.affine[b, p] = stress + self.p_mass * self.C[b, p]
+        self.F[b, p] = F
+        J = sig_new[0] * sig_new[1] * sig_new[2]
+        R = U @ V.transpose()
+        stress = 2.0 * mu * (F - R) @ F.transpose() + ti.Matrix.identity(ti.f32, 3) * lam * J * (J - 1.0)
+        stress = (-self.dt * self.p_vol * 4.0 * self.inv_dx * self.inv_dx) * stress
+        self.affine[b, p] = stress + self.p_mass * C
 
     @ti.kernel
     def p2g(self):
@@ -278,10 +283,10 @@ class MPMBatch:
             self.v[b, p] = new_v
             self.C[b, p] = new_C
             self.x[b, p] = ti.math.clamp(self.x[b, p] + self.dt * new_v, lo, hi)
+            self.update_deformation(b, p, new_C)
 
     def substep(self, s: int):
         self.clear_grid()
-        self.update_stress()
         self.p2g()
         self.grid_op(s)
         self.g2p()
