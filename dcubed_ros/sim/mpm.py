@@ -78,7 +78,8 @@ class MPMBatch:
         self.prim_kind = ti.field(ti.i32)
         self.prim_size = ti.Vector.field(3, ti.f32)
         self.prim_mu = ti.field(ti.f32)
-        fb.dense(ti.i, P).place(self.prim_kind, self.prim_size, self.prim_mu)
+        self.prim_reach = ti.field(ti.f32)  # squared radius of a sphere around the primitive's centre beyond
+        fb.dense(ti.i, P).place(self.prim_kind, self.prim_size, self.prim_mu, self.prim_reach)  # which it acts on no node
         self.prim_R = ti.Matrix.field(3, 3, ti.f32)
         self.prim_t = ti.Vector.field(3, ti.f32)
         fb.dense(ti.ijk, (self.S + 1, B, P)).place(self.prim_R, self.prim_t)
@@ -109,6 +110,9 @@ class MPMBatch:
         sizes = np.zeros((self.P, 3), np.float32) if len(sizes) == 0 else np.asarray(sizes, np.float32)
         self.prim_kind.from_numpy(kinds)
         self.prim_size.from_numpy(sizes)
+        extent = np.where(kinds == CAPSULE, sizes[:, 0] + sizes[:, 1], np.linalg.norm(sizes, axis=1))
+        reach = extent + self.contact_margin + np.log(10.0) / self.softness  # influence > 0.1 ends here
+        self.prim_reach.from_numpy((reach ** 2).astype(np.float32))
         self.prim_mu.from_numpy(np.broadcast_to(np.asarray(friction, np.float32), (self.P,)).copy())
 
     def set_primitive_poses(self, R: np.ndarray, t: np.ndarray):
@@ -214,15 +218,15 @@ class MPMBatch:
             base = ti.cast(Xp - 0.5, ti.i32)
             fx = Xp - ti.cast(base, ti.f32)
             w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
-            affine = self.affine[b, p]
-            mv = self.p_mass * self.v[b, p]
+            # momentum at node (base + offset) is mv + affine @ (offset - fx) dx; split off the part that does
+            # not depend on the (compile-time) offset so each of the 27 nodes costs a few adds
+            affine = self.affine[b, p] * self.dx
+            mv0 = self.p_mass * self.v[b, p] - affine @ fx
             for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
-                offset = ti.Vector([i, j, k])
-                dpos = (ti.cast(offset, ti.f32) - fx) * self.dx
                 weight = w[i][0] * w[j][1] * w[k][2]
-                node = base + offset
-                self.grid_v[b, node[0], node[1], node[2]] += weight * (mv + affine @ dpos)
-                self.grid_m[b, node[0], node[1], node[2]] += weight * self.p_mass
+                mom = mv0 + affine[:, 0] * i + affine[:, 1] * j + affine[:, 2] * k
+                self.grid_v[b, base[0] + i, base[1] + j, base[2] + k] += weight * mom
+                self.grid_m[b, base[0] + i, base[1] + j, base[2] + k] += weight * self.p_mass
 
     @ti.kernel
     def grid_op(self, s: ti.i32):
@@ -233,8 +237,10 @@ class MPMBatch:
                 v = self.grid_v[b, i, j, k] / m + self.dt * self.gravity[b]
                 xg = ti.Vector([i, j, k]) * self.dx
                 for pi in range(self.n_primitives):
-                    R0 = self.prim_R[s, b, pi]
                     t0 = self.prim_t[s, b, pi]
+                    if (xg - t0).norm_sqr() > self.prim_reach[pi]:
+                        continue  # cheap bounding-sphere test: most nodes are far from most primitives
+                    R0 = self.prim_R[s, b, pi]
                     q = R0.transpose() @ (xg - t0)
                     d, n_local = self.primitive_sdf(self.prim_kind[pi], self.prim_size[pi], q)
                     d -= self.contact_margin  # nodes this close already move with the surface (see __init__)
@@ -273,13 +279,12 @@ class MPMBatch:
             w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
             new_v = ti.Vector.zero(ti.f32, 3)
             new_C = ti.Matrix.zero(ti.f32, 3, 3)
+            # C = 4/dx sum_n w_n v_n (offset_n - fx)^T, accumulated as sum w v offset^T - new_v fx^T
             for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
-                offset = ti.Vector([i, j, k])
-                dpos = ti.cast(offset, ti.f32) - fx
-                gv = self.grid_v[b, base[0] + i, base[1] + j, base[2] + k]
-                weight = w[i][0] * w[j][1] * w[k][2]
-                new_v += weight * gv
-                new_C += 4.0 * self.inv_dx * weight * gv.outer_product(dpos)
+                wv = w[i][0] * w[j][1] * w[k][2] * self.grid_v[b, base[0] + i, base[1] + j, base[2] + k]
+                new_v += wv
+                new_C += ti.Matrix.cols([wv * i, wv * j, wv * k])
+            new_C = 4.0 * self.inv_dx * (new_C - new_v.outer_product(fx))
             self.v[b, p] = new_v
             self.C[b, p] = new_C
             self.x[b, p] = ti.math.clamp(self.x[b, p] + self.dt * new_v, lo, hi)
