@@ -1,0 +1,546 @@
+"""The LEAP hand client: 16 XC330 motors on one Dynamixel bus, through dynamixel-sdk.
+
+Start-up follows the official LEAP hand API (../shared/reference/leap.md, section 2): Operating Mode 5
+(current-based position) by sync write with torque off, torque on, Position P/I/D gains (the side joints
+0, 4, 8 at 0.75 of P and D), Goal Current as the current cap, then the home pose. Added here, because the
+official API lacks them:
+
+* every EEPROM/RAM setting is read back and a motor that did not take it is named in the exception;
+  Goal Position is set to the present position before torque comes on (no jump), and the current cap
+  must not exceed the motor's Current Limit(38);
+* positions are clamped to the joint limits in software (mode 5 ignores the motors' position limits)
+  and rate-limited to a joint speed; NaN never reaches the bus;
+* one fast sync read (0x8A) of present current + velocity + position for all motors, with the classic
+  sync read as a fallback; the status error byte of every motor is kept (dynamixel-sdk's group readers
+  drop it), so a hardware alert is seen on the next read, and Hardware Error Status(70) is polled too;
+* a failed read raises (naming the silent motors); a stale reading is never returned as new;
+* a real lock around the port (the SDK's ``is_using`` is a flag, not a lock), and an SDK call that
+  raises (a vanished USB adapter) leaves the port usable for a reconnect.
+
+Positions are in sim radians (hand convention: 0 = flat open hand), velocities in rad/s, currents in mA.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..hand import JOINT_NAMES, LOWER, MOTOR_IDS, NUM_JOINTS, UPPER, conversions
+from . import control_table as ct
+from .errors import (BusDisconnected, BusError, CommunicationError, HardwareFault, MotorConfigError,
+                     MotorNotResponding, motor_label)
+
+log = logging.getLogger("dcubed_ros.bus.leap_client")
+
+SIDE_JOINT_IDS = (0, 4, 8)  # index/middle/ring MCP side: the official API runs them at 0.75 of P and D
+FAST_READ_FAILURES_BEFORE_FALLBACK = 3
+
+
+@dataclass
+class HandConfig:
+    port: str = "sim:"
+    baudrate: int = 4_000_000
+    kp: int = 600
+    ki: int = 0
+    kd: int = 200
+    side_gain_scale: float = 0.75
+    current_limit_ma: int = 350       # Goal Current(102): the current cap in mode 5
+    max_joint_speed: float = 3.0      # rad/s; 0 = no limit
+    return_delay_us: int = 0          # Return Delay Time(9) written at start-up (EEPROM, only if different)
+    bus_watchdog_ms: int = 0          # Bus Watchdog(98), 20 ms units; 0 = off
+    latency_timer_ms: float = 16.0    # dynamixel-sdk's LATENCY_TIMER (its read timeouts); 1 with a 1 ms FTDI timer
+    ping_retries: int = 3
+    reboot_on_start_error: bool = True  # a motor in hardware-error shutdown at start-up is rebooted
+    ids: tuple = MOTOR_IDS
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "HandConfig":
+        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        return cls(**known)
+
+
+@dataclass
+class HandState:
+    """One reading of the motors in ``ids`` (motor order), taken at ``stamp`` (time.monotonic)."""
+    stamp: float
+    ids: tuple
+    position: np.ndarray   # sim rad
+    velocity: np.ndarray   # rad/s
+    current: np.ndarray    # mA
+    errors: dict = field(default_factory=dict)  # motor id -> status error byte, where non-zero
+
+    @property
+    def names(self) -> list[str]:
+        return [JOINT_NAMES[i] for i in self.ids]
+
+
+def _install_sim_port(port: str) -> None:
+    from .sim_bus import is_sim_port
+
+    if is_sim_port(port):
+        from . import fake_serial
+
+        fake_serial.install()
+
+
+class LeapHandClient:
+    def __init__(self, config: HandConfig | None = None, **overrides):
+        import dynamixel_sdk as sdk
+
+        self.sdk = sdk
+        cfg = config or HandConfig()
+        for k, v in overrides.items():
+            setattr(cfg, k, v)
+        self.config = cfg
+        self.ids = tuple(int(i) for i in cfg.ids)
+        if sorted(self.ids) != list(range(NUM_JOINTS)):
+            raise ValueError(f"a LEAP hand has motors 0..{NUM_JOINTS - 1}, got {self.ids}")
+        self.lock = threading.RLock()
+        self.port = None
+        self.ph = sdk.PacketHandler(2.0)
+        self.fast_read = True
+        self._fast_failures = 0
+        self.connected = False
+        self.commanded: np.ndarray | None = None  # sim rad, last goal written
+        self._last_write_time: float | None = None
+        self._writer = None
+        self.stats = {"fast_reads": 0, "classic_reads": 0, "fast_read_failures": 0, "writes": 0}
+
+    # --- low-level helpers --------------------------------------------------------------------------------
+
+    def _sdk_call(self, fn, *args):
+        """Run one SDK call; a serial exception (vanished adapter) becomes BusDisconnected."""
+        try:
+            return fn(*args)
+        except (OSError, self._serial_exception()) as e:
+            if self.port is not None:
+                self.port.is_using = False
+            self.connected = False
+            raise BusDisconnected(f"serial port {self.config.port}: {e}") from e
+
+    @staticmethod
+    def _serial_exception():
+        import serial
+
+        return serial.SerialException
+
+    def _check(self, dxl_id: int, result: int, error: int, what: str) -> None:
+        if result != self.sdk.COMM_SUCCESS:
+            if result == self.sdk.COMM_RX_TIMEOUT:
+                raise MotorNotResponding([dxl_id], what)
+            if result == self.sdk.COMM_PORT_BUSY:
+                self.port.is_using = False
+            raise CommunicationError(f"{motor_label(dxl_id)}: {what}: {self.ph.getTxRxResult(result)}", [dxl_id])
+        if error & 0x7F:
+            raise MotorConfigError(f"{motor_label(dxl_id)}: {what}: {self.ph.getRxPacketError(error)}", [dxl_id])
+
+    def _write(self, dxl_id: int, f: ct.Field, value: int) -> int:
+        """Write one field with a status reply; returns the status error byte (alert bit included)."""
+        fn = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx, 4: self.ph.write4ByteTxRx}[f.size]
+        raw = conversions.to_unsigned(int(value), 8 * f.size) if f.signed else int(value)
+        result, error = self._sdk_call(fn, self.port, dxl_id, f.address, raw)
+        self._check(dxl_id, result, error, f"write {f.name}={value}")
+        return error
+
+    def _read(self, dxl_id: int, f: ct.Field) -> int:
+        fn = {1: self.ph.read1ByteTxRx, 2: self.ph.read2ByteTxRx, 4: self.ph.read4ByteTxRx}[f.size]
+        value, result, error = self._sdk_call(fn, self.port, dxl_id, f.address)
+        self._check(dxl_id, result, error, f"read {f.name}")
+        return conversions.to_signed(value, 8 * f.size) if f.signed else value
+
+    def _sync_write(self, f: ct.Field, values: dict[int, int]) -> None:
+        group = self.sdk.GroupSyncWrite(self.port, self.ph, f.address, f.size)
+        for dxl_id, value in values.items():
+            raw = conversions.to_unsigned(int(value), 8 * f.size) if f.signed else int(value)
+            group.addParam(dxl_id, list(raw.to_bytes(f.size, "little")))
+        result = self._sdk_call(group.txPacket)
+        if result != self.sdk.COMM_SUCCESS:
+            raise CommunicationError(f"sync write {f.name}: {self.ph.getTxRxResult(result)}")
+
+    # --- connection and start-up --------------------------------------------------------------------------
+
+    def open(self) -> None:
+        """Open the serial port as the official API does (openPort, then setBaudRate)."""
+        import dynamixel_sdk.port_handler as port_handler
+
+        with self.lock:
+            _install_sim_port(self.config.port)
+            port_handler.LATENCY_TIMER = self.config.latency_timer_ms
+            self.close()
+            port = self.sdk.PortHandler(self.config.port)
+            self.port = port
+            try:
+                ok = port.openPort() and port.setBaudRate(self.config.baudrate)
+            except (OSError, self._serial_exception()) as e:
+                self.port = None
+                raise BusDisconnected(f"cannot open serial port {self.config.port}: {e}") from e
+            if not ok:
+                self.port = None
+                raise BusDisconnected(f"cannot open serial port {self.config.port} at {self.config.baudrate} baud")
+            self._writer = self.sdk.GroupSyncWrite(port, self.ph, ct.GOAL_POSITION.address, ct.GOAL_POSITION.size)
+            self.connected = True
+
+    def close(self) -> None:
+        with self.lock:
+            if self.port is not None:
+                try:
+                    self.port.closePort()
+                except Exception:  # noqa: BLE001 (closing a dead port)
+                    pass
+            self.port = None
+            self.connected = False
+
+    def ping_all(self) -> dict[int, int]:
+        """Model number of every motor; raises MotorNotResponding naming all that stay silent."""
+        models, silent = {}, []
+        with self.lock:
+            for dxl_id in self.ids:
+                for _ in range(max(1, self.config.ping_retries)):
+                    model, result, _err = self._sdk_call(self.ph.ping, self.port, dxl_id)
+                    if result == self.sdk.COMM_SUCCESS:
+                        models[dxl_id] = model
+                        break
+                else:
+                    silent.append(dxl_id)
+        if silent:
+            raise MotorNotResponding(silent, "ping")
+        wrong = {i: m for i, m in models.items() if m not in ct.SUPPORTED_MODELS}
+        if wrong:
+            raise MotorConfigError("not an XC330/XL330-M288: " + ", ".join(
+                f"{motor_label(i)} is model {m}" for i, m in wrong.items()), sorted(wrong))
+        return models
+
+    def start(self, home: bool = False) -> None:
+        """Open, find all 16 motors and configure them; hold the present position (or go home)."""
+        with self.lock:
+            self.open()
+            self.ping_all()
+            self.configure()
+        if home:
+            self.move_to(np.zeros(NUM_JOINTS))
+
+    def configure(self, ids=None) -> None:
+        """The start-up sequence on ``ids`` (all motors by default); the motors end holding their present
+        position with torque on."""
+        cfg = self.config
+        ids = tuple(self.ids if ids is None else ids)
+        with self.lock:
+            # Motors left in hardware-error shutdown are limp; a reboot clears the error.
+            errors = {i: self._read(i, ct.HARDWARE_ERROR_STATUS) for i in ids}
+            errors = {i: b for i, b in errors.items() if b}
+            if errors:
+                if not cfg.reboot_on_start_error:
+                    raise HardwareFault(errors)
+                log.warning("rebooting motors in hardware error: %s", HardwareFault(errors))
+                for i in errors:
+                    self._reboot_one(i)
+            limits = {i: self._read(i, ct.CURRENT_LIMIT) for i in ids}
+            low = [i for i, lim in limits.items() if cfg.current_limit_ma > lim]
+            if low:
+                raise MotorConfigError(
+                    f"current cap {cfg.current_limit_ma} mA exceeds Current Limit(38) of " + ", ".join(
+                        f"{motor_label(i)} ({limits[i]} mA)" for i in low), low)
+            # EEPROM writes need torque off: Operating Mode 5 and Return Delay Time.
+            modes = {i: self._read(i, ct.OPERATING_MODE) for i in ids}
+            delays = {i: self._read(i, ct.RETURN_DELAY_TIME) for i in ids}
+            rdt = int(round(cfg.return_delay_us / 2))
+            need_eeprom = [i for i in ids if modes[i] != ct.MODE_CURRENT_BASED_POSITION or delays[i] != rdt]
+            if need_eeprom:
+                for i in need_eeprom:
+                    if self._read(i, ct.TORQUE_ENABLE):
+                        log.warning("%s: torque off to change Operating Mode/Return Delay Time", motor_label(i))
+                        self._write(i, ct.TORQUE_ENABLE, 0)
+                self._sync_write(ct.OPERATING_MODE, {i: ct.MODE_CURRENT_BASED_POSITION for i in need_eeprom})
+                for i in need_eeprom:
+                    if delays[i] != rdt:
+                        self._write(i, ct.RETURN_DELAY_TIME, rdt)
+            self._verify(ids, ct.OPERATING_MODE, {i: ct.MODE_CURRENT_BASED_POSITION for i in ids})
+            # Gains, the current cap, the watchdog (RAM).
+            gains = self._gains(ids)
+            for f, values in gains.items():
+                self._sync_write(f, values)
+            self._sync_write(ct.GOAL_CURRENT, {i: cfg.current_limit_ma for i in ids})
+            wd = int(round(cfg.bus_watchdog_ms / 20.0))
+            if wd or any(self._read(i, ct.BUS_WATCHDOG) for i in ids):
+                for i in ids:
+                    self._write(i, ct.BUS_WATCHDOG, 0)  # clears a tripped watchdog too
+                    if wd:
+                        self._write(i, ct.BUS_WATCHDOG, wd)
+            # Hold where the fingers are (inside the limits): no jump when torque comes on.
+            present = {i: self._read(i, ct.PRESENT_POSITION) for i in ids}
+            lo, hi = conversions.limit_ticks()
+            hold = {i: int(np.clip(present[i], lo[i], hi[i])) for i in ids}
+            self._sync_write(ct.GOAL_POSITION, hold)
+            for i in ids:
+                self._write(i, ct.TORQUE_ENABLE, 1)
+            # Read everything back: sync writes have no status reply.
+            for f, values in gains.items():
+                self._verify(ids, f, values)
+            self._verify(ids, ct.GOAL_CURRENT, {i: cfg.current_limit_ma for i in ids})
+            self._verify(ids, ct.GOAL_POSITION, hold)
+            self._verify(ids, ct.TORQUE_ENABLE, {i: 1 for i in ids})
+            commanded = self.commanded.copy() if self.commanded is not None else np.zeros(NUM_JOINTS)
+            for i in ids:
+                commanded[i] = conversions.ticks_to_sim(hold[i])
+            self.commanded = commanded
+            self._last_write_time = time.monotonic()
+
+    def _gains(self, ids) -> dict[ct.Field, dict[int, int]]:
+        cfg = self.config
+
+        def scaled(value, i):
+            return int(round(value * cfg.side_gain_scale)) if i in SIDE_JOINT_IDS else int(value)
+
+        return {ct.POSITION_P_GAIN: {i: scaled(cfg.kp, i) for i in ids},
+                ct.POSITION_I_GAIN: {i: int(cfg.ki) for i in ids},
+                ct.POSITION_D_GAIN: {i: scaled(cfg.kd, i) for i in ids}}
+
+    def _verify(self, ids, f: ct.Field, expected: dict[int, int]) -> None:
+        wrong = {}
+        for i in ids:
+            got = self._read(i, f)
+            if got != expected[i]:
+                wrong[i] = got
+        if wrong:
+            raise MotorConfigError(f"{f.name} did not take: " + ", ".join(
+                f"{motor_label(i)} reads {v}, wrote {expected[i]}" for i, v in wrong.items()), sorted(wrong))
+
+    def _reboot_one(self, dxl_id: int, timeout: float = 2.0) -> None:
+        result, error = self._sdk_call(self.ph.reboot, self.port, dxl_id)
+        self._check(dxl_id, result, error, "reboot")
+        deadline = time.monotonic() + timeout
+        while True:
+            _model, result, _ = self._sdk_call(self.ph.ping, self.port, dxl_id)
+            if result == self.sdk.COMM_SUCCESS:
+                return
+            if time.monotonic() > deadline:
+                raise MotorNotResponding([dxl_id], "after reboot")
+            time.sleep(0.05)
+
+    def reboot(self, ids) -> None:
+        """Reboot motors (clears a hardware-error shutdown) and configure them again, holding position."""
+        with self.lock:
+            for i in ids:
+                self._reboot_one(i)
+            self.configure(ids)
+
+    def reconnect(self) -> None:
+        """Reopen the port after a disconnect; motors that kept their settings keep holding their goal,
+        the others are configured again."""
+        with self.lock:
+            self.open()
+            self.ping_all()
+            lost = [i for i in self.ids if self._read(i, ct.TORQUE_ENABLE) != 1
+                    or self._read(i, ct.OPERATING_MODE) != ct.MODE_CURRENT_BASED_POSITION
+                    or self._read(i, ct.GOAL_CURRENT) != self.config.current_limit_ma]
+            if lost:
+                log.warning("reconfiguring after reconnect: %s", ", ".join(map(motor_label, lost)))
+                self.configure(lost)
+
+    def set_torque(self, enabled: bool, ids=None) -> None:
+        """Torque on (holding the present position) or off (limp) for ``ids`` (default all)."""
+        ids = tuple(self.ids if ids is None else ids)
+        with self.lock:
+            if enabled:
+                self.check_hardware(ids)
+                present = {i: self._read(i, ct.PRESENT_POSITION) for i in ids}
+                lo, hi = conversions.limit_ticks()
+                hold = {i: int(np.clip(present[i], lo[i], hi[i])) for i in ids}
+                self._sync_write(ct.GOAL_POSITION, hold)
+                if self.commanded is not None:
+                    for i in ids:
+                        self.commanded[i] = conversions.ticks_to_sim(hold[i])
+            for i in ids:
+                err = self._write(i, ct.TORQUE_ENABLE, int(bool(enabled)))
+                if enabled and err & 0x80:
+                    raise HardwareFault({i: self._read(i, ct.HARDWARE_ERROR_STATUS)})
+            self._verify(ids, ct.TORQUE_ENABLE, {i: int(bool(enabled)) for i in ids})
+
+    def torque_enabled(self) -> dict[int, bool]:
+        with self.lock:
+            return {i: bool(self._read(i, ct.TORQUE_ENABLE)) for i in self.ids}
+
+    # --- streaming ----------------------------------------------------------------------------------------
+
+    def limit(self, q, now: float | None = None) -> np.ndarray:
+        """``q`` (sim rad, 16) clamped to the joint limits and rate-limited from the last command."""
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (NUM_JOINTS,):
+            raise ValueError(f"expected {NUM_JOINTS} joint positions, got shape {q.shape}")
+        if not np.all(np.isfinite(q)):
+            bad = [JOINT_NAMES[i] for i in np.flatnonzero(~np.isfinite(q))]
+            raise ValueError(f"non-finite joint position for {', '.join(bad)}")
+        q = np.clip(q, LOWER, UPPER)
+        speed = self.config.max_joint_speed
+        if speed and speed > 0 and self.commanded is not None and self._last_write_time is not None:
+            now = time.monotonic() if now is None else now
+            dt = min(max(now - self._last_write_time, 0.0), 0.05)
+            step = speed * dt
+            q = np.clip(q, self.commanded - step, self.commanded + step)
+        return q
+
+    def write_positions(self, q) -> np.ndarray:
+        """Command sim-radian positions (clamped, speed-limited) with one sync write; returns what was sent."""
+        with self.lock:
+            if not self.connected:
+                raise BusDisconnected(f"serial port {self.config.port} is not open")
+            now = time.monotonic()
+            q = self.limit(q, now)
+            ticks = conversions.sim_to_ticks(q, clamp=True)
+            w = self._writer
+            w.clearParam()
+            for i in self.ids:
+                w.addParam(i, list(conversions.to_unsigned(int(ticks[i]), 32).to_bytes(4, "little")))
+            result = self._sdk_call(w.txPacket)
+            if result != self.sdk.COMM_SUCCESS:
+                if result == self.sdk.COMM_PORT_BUSY:
+                    self.port.is_using = False
+                raise CommunicationError(f"sync write goal positions: {self.ph.getTxRxResult(result)}")
+            self.commanded = q
+            self._last_write_time = now
+            self.stats["writes"] += 1
+            return q
+
+    def hold(self) -> np.ndarray | None:
+        """Re-send the last commanded positions (keeps the bus watchdog fed)."""
+        if self.commanded is None:
+            return None
+        return self.write_positions(self.commanded)
+
+    def _decode(self, stamp, ids, blocks: dict[int, bytes], errors: dict[int, int]) -> HandState:
+        n = len(ids)
+        pos, vel, cur = np.empty(n), np.empty(n), np.empty(n)
+        for k, i in enumerate(ids):
+            d = blocks[i]
+            cur[k] = conversions.to_signed(d[0] | d[1] << 8, 16) * conversions.MA_PER_CURRENT_UNIT
+            vel[k] = conversions.to_signed(int.from_bytes(d[2:6], "little"), 32)
+            pos[k] = conversions.to_signed(int.from_bytes(d[6:10], "little"), 32)
+        state = HandState(stamp, tuple(ids), conversions.ticks_to_sim(pos), conversions.velocity_units_to_rad_s(vel),
+                          cur, {i: e for i, e in errors.items() if e})
+        alerts = [i for i, e in state.errors.items() if e & 0x80]
+        if alerts:
+            bits = self.hardware_errors(alerts)
+            if any(bits.values()):
+                fault = HardwareFault({i: b for i, b in bits.items() if b})
+                fault.state = state  # the reading itself is good: callers may still publish it
+                raise fault
+        return state
+
+    def _fast_read(self, ids, address, length):
+        """Fast sync read; returns ({id: data}, {id: error}) or None on failure."""
+        n = len(ids)
+        result = self._sdk_call(self.ph.syncReadTx, self.port, address, length, list(ids), n, True)
+        if result != self.sdk.COMM_SUCCESS:
+            return None
+        data, result, _ = self._sdk_call(self.ph.fastSyncReadRx, self.port, self.sdk.BROADCAST_ID, n * (length + 4))
+        if result != self.sdk.COMM_SUCCESS or len(data) != n * (length + 4):
+            return None
+        blocks, errors = {}, {}
+        for k in range(n):
+            off = k * (length + 4)
+            dxl_id = data[off + 1]
+            if dxl_id not in ids or dxl_id in blocks:
+                return None
+            errors[dxl_id] = data[off]
+            blocks[dxl_id] = bytes(data[off + 2:off + 2 + length])
+        return blocks, errors
+
+    def _classic_read(self, ids, address, length):
+        """Classic sync read; returns ({id: data}, {id: error}) or raises naming silent motors."""
+        n = len(ids)
+        result = self._sdk_call(self.ph.syncReadTx, self.port, address, length, list(ids), n, False)
+        if result != self.sdk.COMM_SUCCESS:
+            raise CommunicationError(f"sync read: {self.ph.getTxRxResult(result)}")
+        blocks, errors = {}, {}
+        for k, i in enumerate(ids):
+            data, result, error = self._sdk_call(self.ph.readRx, self.port, i, length)
+            if result != self.sdk.COMM_SUCCESS or len(data) != length:
+                self.port.is_using = False
+                # Which motors are silent? The failing one and any after it that do not answer a ping.
+                silent = [j for j in ids[k:] if not self._answers(j)]
+                if silent:
+                    raise MotorNotResponding(silent, "sync read")
+                raise CommunicationError(f"sync read of {motor_label(i)}: {self.ph.getTxRxResult(result)}", [i])
+            blocks[i] = bytes(data)
+            errors[i] = error
+        return blocks, errors
+
+    def _answers(self, dxl_id: int) -> bool:
+        _model, result, _ = self._sdk_call(self.ph.ping, self.port, dxl_id)
+        return result == self.sdk.COMM_SUCCESS
+
+    def _group_read(self, ids, address, length):
+        if self.fast_read:
+            got = self._fast_read(ids, address, length)
+            if got is not None:
+                self._fast_failures = 0
+                self.stats["fast_reads"] += 1
+                return got
+            self.stats["fast_read_failures"] += 1
+            self._fast_failures += 1
+        got = self._classic_read(ids, address, length)
+        self.stats["classic_reads"] += 1
+        if self.fast_read and self._fast_failures >= FAST_READ_FAILURES_BEFORE_FALLBACK:
+            log.warning("fast sync read failed %d times while the classic sync read works: using the classic "
+                        "sync read from now on (motor firmware without fast sync read?)", self._fast_failures)
+            self.fast_read = False
+        return got
+
+    def read_state(self, ids=None) -> HandState:
+        """Present position, velocity and current of ``ids`` (default all), read now. Raises on any failure;
+        never returns an earlier reading."""
+        ids = tuple(self.ids if ids is None else ids)
+        with self.lock:
+            if not self.connected:
+                raise BusDisconnected(f"serial port {self.config.port} is not open")
+            blocks, errors = self._group_read(ids, ct.STATE_ADDRESS, ct.STATE_LENGTH)
+            stamp = time.monotonic()
+            return self._decode(stamp, ids, blocks, errors)
+
+    def hardware_errors(self, ids=None) -> dict[int, int]:
+        """Hardware Error Status(70) of ``ids`` (default all), by one group read."""
+        ids = tuple(self.ids if ids is None else ids)
+        with self.lock:
+            blocks, _ = self._group_read(ids, ct.HARDWARE_ERROR_STATUS.address, 1)
+            return {i: blocks[i][0] for i in ids}
+
+    def check_hardware(self, ids=None) -> None:
+        """Raise HardwareFault if any motor reports a hardware error."""
+        bits = {i: b for i, b in self.hardware_errors(ids).items() if b}
+        if bits:
+            raise HardwareFault(bits)
+
+    def move_to(self, q, speed: float | None = None, rate_hz: float = 100.0, timeout: float = 10.0) -> None:
+        """Blocking: ramp the commanded positions to ``q`` at the joint-speed limit."""
+        target = np.clip(np.asarray(q, dtype=np.float64), LOWER, UPPER)
+        saved = self.config.max_joint_speed
+        if speed is not None:
+            self.config.max_joint_speed = speed
+        try:
+            deadline = time.monotonic() + timeout
+            period = 1.0 / rate_hz
+            while True:
+                sent = self.write_positions(target)
+                if np.max(np.abs(sent - target)) < 1e-9 or time.monotonic() > deadline:
+                    return
+                time.sleep(period)
+        finally:
+            self.config.max_joint_speed = saved
+
+    def shutdown(self, release: bool = False) -> None:
+        """Leave the hand holding its last command (default) or limp (``release``), and close the port."""
+        with self.lock:
+            try:
+                if self.connected and release:
+                    for i in self.ids:
+                        try:
+                            self._write(i, ct.TORQUE_ENABLE, 0)
+                        except BusError as e:
+                            log.warning("torque off: %s", e)
+                elif self.connected and self.commanded is not None:
+                    self.write_positions(self.commanded)
+            finally:
+                self.close()
