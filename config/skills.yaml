@@ -1,0 +1,70 @@
+# Skills: the play dataset, the skill VAE and the latent diffusion model (LDM), per profile.
+#   quick: small networks that train in minutes on a 2-core CPU (the shipped checkpoints in
+#          dcubed_ros/data/checkpoints/quick were made with these settings).
+#   paper: the paper's sizes (VAE 4-layer LSTMs of width 256, Adam lr 1e-4; LDM nanoGPT 6 layers,
+#          4 heads, embedding 312, batch 256, Adam lr 1e-4); meant for a GPU.
+# `common` is overlaid with the profile's own section, as in profiles.yaml.
+
+common:
+  skill_horizon: 10            # H: actions per skill latent
+  trajectory_steps: 150        # T: env steps of one skill trajectory -> T / H = 15 latents
+  action_dim: 22               # one hand: 16 joint deltas + 3 base translation + 3 base rotation
+  data:
+    source: synthetic          # synthetic generator (dcubed_ros/skills/play_data.py) unless --data is given
+    steps: 50000               # about the paper's 20 minutes of play (~50K data points)
+    episode_steps: 1000        # the generator writes episodes of this length
+    seed: 0
+    holdout_fraction: 0.1      # the last 10% of episodes are held out of training (for checks and tests)
+  vae:
+    latent_dim: 32
+    kl_weight: 1.0e-3          # beta on KL(q(z|a) || N(0, I)); the reconstruction term is the summed squared
+                               # error of the H x 22 chunk (a unit-variance Gaussian NLL up to a factor 2)
+  ldm:
+    diffusion_steps: 200
+    cosine_s: 0.008
+    max_beta: 0.999
+    dropout: 0.0
+
+quick:
+  vae:
+    hidden: 96
+    layers: 2
+  vae_train:
+    steps: 3000
+    batch_size: 256
+    lr: 1.0e-3                 # the paper's 1e-4 needs many more steps than a CPU budget allows
+    log_every: 50
+    save_every: 500
+  ldm:
+    n_layer: 4
+    n_head: 4
+    n_embd: 128
+  ldm_train:
+    steps: 4000
+    batch_size: 128
+    lr: 5.0e-4
+    weight_decay: 0.0
+    log_every: 50
+    save_every: 500
+
+paper:
+  vae:
+    hidden: 256
+    layers: 4
+  vae_train:
+    steps: 100000
+    batch_size: 256
+    lr: 1.0e-4
+    log_every: 200
+    save_every: 5000
+  ldm:
+    n_layer: 6
+    n_head: 4
+    n_embd: 312
+  ldm_train:
+    steps: 100000
+    batch_size: 256
+    lr: 1.0e-4
+    weight_decay: 0.0
+    log_every: 200
+    save_every: 5000

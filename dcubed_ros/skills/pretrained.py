@@ -1,0 +1,95 @@
+"""Trained skills as the planner uses them: a VAE and an LDM loaded together and checked to belong together.
+
+    skills = load_skills("quick")                      # the package's shipped checkpoints
+    z = skills.prior(B)                                # z_N ~ N(0, I): (B, 15, Z), normalised latents
+    mean, var, z0 = skills.posterior(z, i)             # the paper's mu_theta(z_i, i), Sigma_theta (i = N-1..0)
+    actions = skills.decode(z)                         # (B, 150, 22) in [-1, 1]
+
+Latents passed around are *normalised* (the LDM's units); `decode` unnormalises them before the VAE
+decoder. A dual-hand task draws one skill trajectory per hand and concatenates the decoded actions.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from . import checkpoint as ckpt
+from .ldm import LatentDiffusion, LDMConfig
+from .settings import shipped_dir
+from .vae import SkillVAE, VAEConfig
+
+
+class Skills:
+    def __init__(self, vae: SkillVAE, ldm: LatentDiffusion, profile: str, files: tuple = ()):
+        self.vae, self.ldm, self.profile, self.files = vae.eval(), ldm.eval(), profile, files
+        for p in list(vae.parameters()) + list(ldm.parameters()):
+            p.requires_grad_(False)
+
+    @property
+    def device(self):
+        return self.ldm.latent_mean.device
+
+    @property
+    def n_latents(self) -> int:
+        return self.ldm.cfg.n_tokens
+
+    @property
+    def latent_dim(self) -> int:
+        return self.ldm.cfg.latent_dim
+
+    @property
+    def horizon(self) -> int:
+        """Env steps of one skill trajectory (15 x 10 = 150)."""
+        return self.n_latents * self.vae.cfg.horizon
+
+    @property
+    def n_steps(self) -> int:
+        """Diffusion steps N; the reverse process runs i = N-1 .. 0."""
+        return self.ldm.n_steps
+
+    def to(self, device) -> "Skills":
+        self.vae.to(device)
+        self.ldm.to(device)
+        return self
+
+    def prior(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        return torch.randn((n, self.n_latents, self.latent_dim), device=self.device, generator=generator)
+
+    @torch.no_grad()
+    def posterior(self, z_i: torch.Tensor, i, clip: float | None = None):
+        """(mean, variance, predicted z_0) of p(z_{i-1} | z_i); see LatentDiffusion.posterior."""
+        return self.ldm.posterior(z_i, i, clip)
+
+    @torch.no_grad()
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """Normalised skill trajectories (B, 15, Z) -> actions (B, 150, 22) in [-1, 1]."""
+        return self.vae.decode_trajectory(self.ldm.unnormalise(z))
+
+    @torch.no_grad()
+    def encode(self, actions: torch.Tensor) -> torch.Tensor:
+        """Actions (B, 150, 22) -> normalised skill trajectories (B, 15, Z) (latent means)."""
+        return self.ldm.normalise(self.vae.encode_trajectory(actions))
+
+    @torch.no_grad()
+    def sample(self, n: int, generator: torch.Generator | None = None, clip: float | None = None) -> torch.Tensor:
+        """Unguided samples: normalised skill trajectories (n, 15, Z) by ancestral DDPM sampling."""
+        return self.ldm.sample(n, generator, clip)
+
+
+def load_skills(profile: str = "quick", directory=None, device="cpu") -> Skills:
+    """Load <directory>/vae.pt and <directory>/ldm.pt (default: the package's shipped checkpoints of the
+    profile). Raises CheckpointError naming the file when one is missing, corrupt, of another profile, or
+    when the LDM was trained on another VAE's latents."""
+    directory = Path(directory) if directory is not None else shipped_dir(profile)
+    vpath, lpath = directory / "vae.pt", directory / "ldm.pt"
+    vdata = ckpt.load(vpath, "vae", profile=profile)
+    ldata = ckpt.load(lpath, "ldm", profile=profile)
+    if ldata.get("vae_hash") != ckpt.state_hash(vdata["model"]):
+        raise ckpt.CheckpointError(f"{lpath} was trained on the latents of another VAE than {vpath}; "
+                                   "retrain the LDM (dcubed train ldm) or use its VAE")
+    vae = SkillVAE(VAEConfig(**vdata["model_config"]))
+    vae.load_state_dict(vdata["model"])
+    ldm = LatentDiffusion(LDMConfig(**ldata["model_config"]))
+    ldm.load_state_dict(ldata["model"])
+    return Skills(vae, ldm, profile, (vpath, lpath)).to(device)
