@@ -8,7 +8,7 @@ whose ``Serial(...)`` returns a ``FakeSerial`` for port names starting with ``si
 never in the port object.
 
 What the SDK needs of a port, and ``FakeSerial`` gives: ``write(list of int | bytes) -> int``,
-``read(n) -> bytes`` (non-blocking with ``timeout=0``: only the bytes whose wire time has passed),
+``read(n) -> bytes`` (with ``timeout=0`` it never waits for bytes that are not on the wire),
 ``in_waiting``, ``reset_input_buffer()``, ``flush()``, ``close()``, ``is_open``, ``baudrate``. When the bus
 is disconnected every call raises ``serial.SerialException`` as an unplugged USB adapter does.
 """
@@ -120,23 +120,33 @@ class FakeSerial:
                 break
         return bytes(out)
 
-    def _next_due(self) -> float | None:
+    def _wait_time(self, size: int, now: float) -> float | None:
+        """When the bytes still wanted from the reply now arriving (at most ``size``, within one status
+        packet) will all be here; None if nothing is on the wire."""
         with self._lock:
             if not self._pending:
                 return None
             start, bt, data, used = self._pending[0]
-            return start + bt * (used + 1)
+            last = min(len(data), used + size)
+            return start + bt * last
 
     def read(self, size: int = 1) -> bytes:
+        """Up to ``size`` bytes. With ``timeout=0`` (as dynamixel-sdk opens it) this never waits for bytes
+        that are not coming; bytes already on the wire (a status packet being received) are waited for,
+        up to ``size``, so a busy host thread that gets descheduled cannot miss a reply that did arrive."""
         self._check()
         now = self.clock()
         out = self._take(size, now)
-        if out or self.timeout == 0:
-            if not out:
-                nxt = self._next_due()
-                wait = IDLE_READ_SLEEP_S if nxt is None else min(IDLE_READ_SLEEP_S, max(0.0, nxt - now))
-                if wait > 0:
-                    time.sleep(wait)
+        if self.timeout == 0:
+            if len(out) < size:
+                ready_at = self._wait_time(size - len(out), now)
+                if ready_at is None:
+                    if not out:
+                        time.sleep(IDLE_READ_SLEEP_S)
+                elif ready_at - now < 0.05:
+                    if ready_at > now:
+                        time.sleep(ready_at - now)
+                    out += self._take(size - len(out), self.clock())
             return out
         deadline = None if self.timeout is None else now + self.timeout
         buf = bytearray(out)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..hand import JOINT_NAMES, LOWER, NUM_JOINTS, UPPER, joint_names
+from ..hand import JOINT_NAMES, LOWER, NUM_JOINTS, UPPER, conversions, joint_names
 from .errors import (BusDisconnected, BusError, CommunicationError, HardwareFault, MotorNotResponding,
                      motor_label, motors_label)
 
@@ -397,7 +397,7 @@ class HandController:
             desired, exe = self._desired(now)
             ids = tuple(i for i in self.client.ids if i not in self.silent)
             try:
-                if desired is not None:
+                if desired is not None and self._changed(desired):
                     self.client.write_positions(desired)
                 state = self.client.read_state(ids)
                 if self.error_poll_period and now >= self._next_poll:
@@ -432,6 +432,14 @@ class HandController:
             self._publish(state)
             if exe is not None:
                 self._check_tolerances(exe, now, desired, state)
+
+    def _changed(self, desired: np.ndarray) -> bool:
+        """Whether ``desired`` (clamped) differs from the last command by half a tick or more: while holding,
+        nothing is written (the motors hold their Goal Position by themselves)."""
+        last = self.client.commanded
+        if last is None:
+            return True
+        return bool(np.max(np.abs(np.clip(desired, LOWER, UPPER) - last)) >= 0.5 * conversions.RAD_PER_TICK)
 
     def _publish(self, state) -> None:
         self.last_state = state
