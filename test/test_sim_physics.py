@@ -124,13 +124,17 @@ def test_batched_environment_equals_the_same_environment_alone(fresh):
     a = rng.uniform(-1, 1, size=(2, 8, sim.action_dim))
     a[:, :, 17] = -0.8  # make sure the finger reaches the dough
     batched = sim.rollout(a)
-    single_sim = Simulator(sim.scene, n_envs=1, profile="quick", arch="cpu")
-    try:
-        alone = single_sim.rollout(a[1:2])
-    finally:
-        single_sim.close()
     assert np.abs(batched[0] - batched[1]).max() > 1e-3, "the two environments should differ"
-    np.testing.assert_allclose(alone[0], batched[1], atol=1e-6)
+    for B in (1, 3):  # 3: not a power of two (Taichi's sparse grid once corrupted such batches)
+        other = Simulator(sim.scene, n_envs=B, profile="quick", arch="cpu")
+        try:
+            x = other.rollout(np.concatenate([a[1:2], a[:1], a[1:2]])[:B])
+        finally:
+            other.close()
+        np.testing.assert_allclose(x[0], batched[1], atol=1e-6)
+        if B == 3:
+            np.testing.assert_allclose(x[1], batched[0], atol=1e-6)
+            np.testing.assert_allclose(x[2], batched[1], atol=1e-6)
 
 
 def test_saved_state_branches_exactly(fresh):

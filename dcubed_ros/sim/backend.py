@@ -22,7 +22,7 @@ def init(arch: str | None = None) -> str:
         if arch not in ("auto", _ARCH):
             raise RuntimeError(f"Taichi already runs on {_ARCH}; cannot switch to {arch} in the same process")
         return _ARCH
-    kwargs = dict(default_fp=ti.f32, default_ip=ti.i32, log_level=ti.WARN, offline_cache=True, random_seed=0)
+    kwargs = dict(default_fp=ti.f32, default_ip=ti.i32, log_level=ti.ERROR, offline_cache=True, random_seed=0)
     if arch in ("auto", "cuda"):
         ti.init(arch=ti.cuda, **kwargs)
         used = "cuda" if ti.lang.impl.current_cfg().arch == ti.cuda else "cpu"

@@ -66,7 +66,10 @@ class MPMBatch:
         # grid update cost what the dough occupies, not the whole domain (a 6-15x saving on the CPU).
         if G % self.GRID_BLOCK:
             raise ValueError(f"n_grid must be a multiple of {self.GRID_BLOCK}, got {G}")
-        self.grid_blocks = fb.dense(ti.i, B).pointer(ti.jkl, G // self.GRID_BLOCK)
+        # (Taichi 1.7.4 on the CPU corrupts this pointer grid when the env axis is not a power of two --
+        # B = 3, 5, 6 gave NaNs -- so the axis is padded; the padding's blocks are never touched.)
+        B_grid = 1 << max(0, (B - 1).bit_length())
+        self.grid_blocks = fb.dense(ti.i, B_grid).pointer(ti.jkl, G // self.GRID_BLOCK)
         self.grid_blocks.dense(ti.jkl, self.GRID_BLOCK).place(self.grid_v, self.grid_m)
         # material per environment: mu, lambda, yield stress
         self.mu = ti.field(ti.f32)

@@ -139,7 +139,8 @@ class Simulator:
             if record_every and ((i + 1) % record_every == 0 or i + 1 == a.shape[1]):
                 frames.append(self.particles())
         final = self.particles()
-        if not np.all(np.isfinite(final)):
+        # (g2p clamps positions into the domain, which would hide a NaN there; velocities show it)
+        if not (np.all(np.isfinite(final)) and np.all(np.isfinite(self.mpm.v.to_numpy()))):
             raise FloatingPointError(f"simulation became non-finite in scene {self.scene.name!r}")
         return (final, frames) if record_every else final
 
