@@ -5,8 +5,8 @@ another process, ROBOTIS tools, other hand APIs) talks to it as to a U2D2 adapte
     leap_driver --port /dev/pts/N
 
 The server holds the pty's device end open itself, so clients may open and close it any number of times.
-Replies are written when their last byte would have arrived at the configured baud (the wire timing
-of the simulated bus); the host's baud setting on the pty is not inspected.
+The answer to each instruction is written when its last byte would have arrived at the configured
+baud (the wire timing of the simulated bus); the host's baud setting on the pty is not inspected.
 """
 from __future__ import annotations
 
@@ -53,14 +53,18 @@ class PtyServer:
                 continue
             if not self.bus.connected:
                 continue  # a disconnected bus: the bytes go nowhere
-            for reply in self.bus.transact(data, time.monotonic(), self.baud_rate):
-                wait = reply.end - time.monotonic()
-                if wait > 0:
-                    time.sleep(wait)
-                try:
-                    os.write(self.master, reply.data)
-                except OSError:
-                    break
+            replies = self.bus.transact(data, time.monotonic(), self.baud_rate)
+            if not replies:
+                continue
+            # One wait for the whole answer (e.g. the 16 status packets of a sync read): a sleep per
+            # packet would cost a GIL hand-over each when the host runs in this process.
+            wait = replies[-1].end - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            try:
+                os.write(self.master, b"".join(r.data for r in replies))
+            except OSError:
+                pass
 
     def stop(self) -> None:
         self._stop.set()
