@@ -252,3 +252,13 @@ def test_rejected_trajectory_sends_nothing(rig):
         validate_trajectory(NAMES, [0.5, 1.0], [q_of(0.2), [0.0] * 15 + [9.0]])
     assert wait_for(lambda: len(rig.bus.packets()) > 10)  # the loop keeps reading
     assert rig.bus.writes(ct.GOAL_POSITION.address) == []
+
+
+def test_speed_limit_holds_after_a_pause(rig):
+    assert wait_for(lambda: len(rig.states) > 10)  # holding: no writes for a while
+    rig.bus.clear_record()
+    rig.command(q_of(1.0))
+    assert wait_for(lambda: len([w for w in rig.bus.writes(ct.GOAL_POSITION.address) if w.motor_id == 1]) > 5)
+    goals = [w.value() for w in rig.bus.writes(ct.GOAL_POSITION.address) if w.motor_id == 1]
+    steps = np.abs(np.diff([conversions.sim_to_ticks(np.zeros(16))[1]] + goals)) * conversions.RAD_PER_TICK
+    assert steps.max() <= 3.0 * 0.02 + conversions.RAD_PER_TICK

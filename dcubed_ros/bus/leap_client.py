@@ -49,6 +49,7 @@ class HandConfig:
     side_gain_scale: float = 0.75
     current_limit_ma: int = 350       # Goal Current(102): the current cap in mode 5
     max_joint_speed: float = 3.0      # rad/s; 0 = no limit
+    speed_limit_max_dt: float = 0.05  # s; the step allowed after a pause in writing is speed x this at most
     return_delay_us: int = 0          # Return Delay Time(9) written at start-up (EEPROM, only if different)
     bus_watchdog_ms: int = 0          # Bus Watchdog(98), 20 ms units; 0 = off
     latency_timer_ms: float = 16.0    # dynamixel-sdk's LATENCY_TIMER (its read timeouts); 1 with a 1 ms FTDI timer
@@ -377,7 +378,7 @@ class LeapHandClient:
         speed = self.config.max_joint_speed
         if speed and speed > 0 and self.commanded is not None and self._last_write_time is not None:
             now = time.monotonic() if now is None else now
-            dt = min(max(now - self._last_write_time, 0.0), 0.05)
+            dt = min(max(now - self._last_write_time, 0.0), self.config.speed_limit_max_dt)
             step = speed * dt
             q = np.clip(q, self.commanded - step, self.commanded + step)
         return q

@@ -225,6 +225,9 @@ class HandController:
     def start(self) -> None:
         """Start streaming (the client must be started: motors configured, holding)."""
         with self._mx:
+            # Holding writes nothing, so the first step after a pause must not use the whole pause for
+            # the speed limit: two periods at most.
+            self.client.config.speed_limit_max_dt = 2.0 * self.period
             if self.client.commanded is not None:
                 self.target = self.client.commanded.copy()
             self._set_status("ok", "running", "streaming")
