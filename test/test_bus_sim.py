@@ -44,6 +44,16 @@ def ph():
     return sdk.PacketHandler(2.0)
 
 
+def ping_over_pty(ph, port, dxl_id, tries=3):
+    """Ping through a pty served by a thread or process on this loaded 2-CPU machine: a reply delayed
+    past the SDK's timeout by scheduling is tried again (timing is not what these tests check)."""
+    for _ in range(tries):
+        got = ph.ping(port, dxl_id)
+        if got[1] == sdk.COMM_SUCCESS:
+            break
+    return got
+
+
 def test_ping_every_motor_and_broadcast(port, ph):
     for i in range(16):
         model, result, error = ph.ping(port, i)
@@ -222,27 +232,39 @@ def test_fake_serial_surface(bus):
     s.close()
 
 
-def test_serves_over_a_pty(ph):
-    from dcubed_ros.bus.pty_server import PtyServer
+@pytest.fixture
+def tolerant_timeouts(monkeypatch):
+    """Over a pty the answer comes from another thread or process; on this shared 2-CPU machine the
+    scheduler can hold it back past the SDK's default 34 ms timeout (a late reply then confuses the
+    next read). These tests check bytes, not timing: give the SDK ~100 ms, and a short GIL switch
+    interval, since the SDK busy-waits for status packets holding the GIL."""
+    import sys
 
-    # The SDK's default timeouts (LATENCY_TIMER 16): with the server in this process the SDK's busy
-    # wait holds the GIL for up to the 5 ms switch interval, longer than a 1 ms-latency timeout.
+    monkeypatch.setattr(port_handler, "LATENCY_TIMER", 50)
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    yield
+    sys.setswitchinterval(old)
+
+
+def test_serves_over_a_pty(ph, tolerant_timeouts):
+    from dcubed_ros.bus.pty_server import PtyServer
 
     with PtyServer() as server:
         port = sdk.PortHandler(server.path)  # a real pyserial port on /dev/pts/N
         assert port.openPort() and port.setBaudRate(4_000_000)
-        assert ph.ping(port, 15)[:2] == (ct.MODEL_XC330_M288, sdk.COMM_SUCCESS)
+        assert ping_over_pty(ph, port, 15)[:2] == (ct.MODEL_XC330_M288, sdk.COMM_SUCCESS)
         r = sdk.GroupSyncRead(port, ph, ct.STATE_ADDRESS, ct.STATE_LENGTH)
         for i in range(16):
             r.addParam(i)
-        assert r.fastSyncRead() == sdk.COMM_SUCCESS
+        assert any(r.fastSyncRead() == sdk.COMM_SUCCESS for _ in range(3))
         assert r.getData(11, ct.PRESENT_POSITION.address, 4) == 2048
         assert ph.write1ByteTxRx(port, 11, ct.field("led").address, 1)[1] == 0
         assert server.bus.value(11, "led") == 1
         port.closePort()
 
 
-def test_pty_server_command_prints_its_pty(tmp_path):
+def test_pty_server_command_prints_its_pty(tolerant_timeouts):
     import subprocess
     import sys
 
@@ -252,7 +274,7 @@ def test_pty_server_command_prints_its_pty(tmp_path):
         assert path.startswith("/dev/pts/")
         port = sdk.PortHandler(path)
         assert port.openPort() and port.setBaudRate(4_000_000)
-        assert sdk.PacketHandler(2.0).ping(port, 0)[:2] == (ct.MODEL_XC330_M288, sdk.COMM_SUCCESS)
+        assert ping_over_pty(sdk.PacketHandler(2.0), port, 0)[:2] == (ct.MODEL_XC330_M288, sdk.COMM_SUCCESS)
         port.closePort()
     finally:
         proc.terminate()

@@ -79,7 +79,10 @@ class Driver:
                 "--ros-args", "--params-file", PARAMS,
                 "-p", f"trajectory_topic:={ns}/trajectory", "-p", f"joint_states_topic:={ns}/joint_states",
                 "-p", f"cmd_topic:={ns}/cmd", "-p", f"action_name:={ns}/execute_trajectory",
-                "-p", f"service_prefix:={ns}", "-p", "reconnect_period_s:=0.2"]
+                "-p", f"service_prefix:={ns}", "-p", "reconnect_period_s:=0.2",
+                # The simulated hand answers from this process: on a loaded 2-CPU machine the scheduler
+                # may delay it past the SDK's default 34 ms timeout; allow ~100 ms (timing is not tested).
+                "-p", "latency_timer_ms:=50.0"]
         self.proc = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      text=True)
 
@@ -103,6 +106,13 @@ class Driver:
         s = self.states[-1]
         pos = np.array([s.position[list(s.name).index(n)] for n in JOINT_NAMES])
         return float(np.max(np.abs(pos - q))) < tol
+
+    def settle(self, quiet=0.3, timeout=10.0):
+        """Wait until no goal position has been written for ``quiet`` s (the hand is holding)."""
+        def quiet_enough():
+            last = self.bus.last_write_time(ct.GOAL_POSITION.address)
+            return last is None or time.monotonic() - last > quiet
+        assert self.spin_until(quiet_enough, timeout), "the driver keeps writing goals"
 
     def execute(self, goal, timeout=15.0):
         feedback = []
@@ -186,6 +196,7 @@ def test_bad_trajectory_is_rejected_and_nothing_moves(driver, names, positions, 
     from dcubed_msgs.action import ExecuteTrajectory
 
     driver.spin_until(lambda: len(driver.states) > 0)
+    driver.settle()
     driver.bus.clear_record()
     goal = ExecuteTrajectory.Goal(trajectory=trajectory([(0.5, positions)], names))
     status, result, feedback = driver.execute(goal)

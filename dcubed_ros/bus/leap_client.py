@@ -54,6 +54,7 @@ class HandConfig:
     bus_watchdog_ms: int = 0          # Bus Watchdog(98), 20 ms units; 0 = off
     latency_timer_ms: float = 16.0    # dynamixel-sdk's LATENCY_TIMER (its read timeouts); 1 with a 1 ms FTDI timer
     ping_retries: int = 3
+    retries: int = 2                  # single reads/writes repeated on a lost or corrupt status packet
     reboot_on_start_error: bool = True  # a motor in hardware-error shutdown at start-up is rebooted
     ids: tuple = MOTOR_IDS
 
@@ -138,17 +139,29 @@ class LeapHandClient:
         if error & 0x7F:
             raise MotorConfigError(f"{motor_label(dxl_id)}: {what}: {self.ph.getRxPacketError(error)}", [dxl_id])
 
+    def _retrying(self, fn, *args):
+        """An SDK TxRx call, repeated (``retries`` times at most) while no good status packet comes back:
+        a lost or corrupt packet is retried, a status error is not."""
+        for _attempt in range(self.config.retries + 1):
+            out = self._sdk_call(fn, *args)
+            result = out[-2]
+            if result == self.sdk.COMM_SUCCESS:
+                break
+            if result == self.sdk.COMM_PORT_BUSY:
+                self.port.is_using = False
+        return out
+
     def _write(self, dxl_id: int, f: ct.Field, value: int) -> int:
         """Write one field with a status reply; returns the status error byte (alert bit included)."""
         fn = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx, 4: self.ph.write4ByteTxRx}[f.size]
         raw = conversions.to_unsigned(int(value), 8 * f.size) if f.signed else int(value)
-        result, error = self._sdk_call(fn, self.port, dxl_id, f.address, raw)
+        result, error = self._retrying(fn, self.port, dxl_id, f.address, raw)
         self._check(dxl_id, result, error, f"write {f.name}={value}")
         return error
 
     def _read(self, dxl_id: int, f: ct.Field) -> int:
         fn = {1: self.ph.read1ByteTxRx, 2: self.ph.read2ByteTxRx, 4: self.ph.read4ByteTxRx}[f.size]
-        value, result, error = self._sdk_call(fn, self.port, dxl_id, f.address)
+        value, result, error = self._retrying(fn, self.port, dxl_id, f.address)
         self._check(dxl_id, result, error, f"read {f.name}")
         return conversions.to_signed(value, 8 * f.size) if f.signed else value
 
@@ -470,7 +483,7 @@ class LeapHandClient:
         return blocks, errors
 
     def _answers(self, dxl_id: int) -> bool:
-        _model, result, _ = self._sdk_call(self.ph.ping, self.port, dxl_id)
+        _model, result, _ = self._retrying(self.ph.ping, self.port, dxl_id)
         return result == self.sdk.COMM_SUCCESS
 
     def _group_read(self, ids, address, length):

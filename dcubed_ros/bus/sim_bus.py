@@ -137,6 +137,15 @@ class SimBus:
                     out.append(w)
         return out
 
+    def last_write_time(self, address: int) -> float | None:
+        """Time of the latest recorded write covering ``address`` (None if none); scans from the end."""
+        with self.lock:
+            for r in reversed(self.record):
+                for w in _expand_writes(r):
+                    if w.address <= address < w.address + len(w.data):
+                        return w.time
+        return None
+
     def value(self, dxl_id: int, name: str) -> int:
         with self.lock:
             return self.motors[dxl_id].get(name)
