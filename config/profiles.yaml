@@ -13,6 +13,10 @@ common:
     # Grid nodes this close to a hand primitive (in cells) count as touching it. 0 is DexDeform's contact, which
     # lets ~1% of the dough lag inside a finger pushed in at full speed.
     contact_margin_cells: 0.3
+  cost:
+    metric_blur: 1.0e-4        # the paper's Sinkhorn (p = 1) blur, over all particles
+    in_loop_blur: 1.0e-2       # optimisers score candidates with a coarser blur ...
+    in_loop_points: 512        # ... on this many fixed particles and goal points (gap: bench/bench_cost.py)
   action:
     # Scale of a unit action per env step (DexDeform's JointVel_Fk: 0.33 * 0.002 rad per substep * 40).
     joint_delta_rad: 0.0264

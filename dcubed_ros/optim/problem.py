@@ -1,0 +1,58 @@
+"""A task problem as optimisers see it: reset to the initial state, roll out B action sequences, get costs.
+
+    prob = Problem("folding", goal_index=0, profile="quick", n_envs=8)
+    costs = prob.evaluate(actions)        # (B, T, A) -> in-loop costs (B,), from the initial state
+    prob.improvement(final_particles)     # the paper's normalised improvement of final states
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..sim import goals as goal_store
+from ..sim.tasks import get_task, make_simulator
+from .cost import ShapeCost, check_cloud, normalised_improvement
+
+
+class Problem:
+    def __init__(self, task: str, goal_index: int = 0, profile: str = "quick", n_envs: int = 1,
+                 arch: str | None = None, goal: np.ndarray | None = None):
+        self.spec = get_task(task)
+        self.task, self.goal_index, self.profile = task, goal_index, profile
+        self.goal = check_cloud(goal if goal is not None else goal_store.load_goal(task, goal_index, profile))
+        self.sim = make_simulator(task, profile, n_envs=n_envs, arch=arch)
+        self.initial_state = self.sim.get_state()
+        self.cost = ShapeCost(self.goal, self.sim.N, profile)
+        self.horizon, self.action_dim, self.n_envs = self.spec.horizon, self.sim.action_dim, n_envs
+        self.evaluations = 0  # simulator rollouts so far (one per candidate)
+        self._d0 = None
+
+    @property
+    def d0(self) -> float:
+        """Metric distance of the initial state to the goal (computed once)."""
+        if self._d0 is None:
+            self._d0 = float(self.cost.metric(self.initial_state["x"][0]))
+        return self._d0
+
+    def rollout(self, actions) -> np.ndarray:
+        """Final particles (B, N, 3) of B action sequences (B, T, A), each from the initial state."""
+        actions = np.asarray(actions)
+        if actions.shape[0] != self.n_envs:
+            raise ValueError(f"this problem simulates {self.n_envs} candidates at once, got {actions.shape[0]}")
+        self.sim.set_state(self.initial_state)
+        final = self.sim.rollout(actions)
+        self.evaluations += len(actions)
+        return final
+
+    def evaluate(self, actions) -> np.ndarray:
+        """In-loop costs (B,) of B action sequences: lower is better."""
+        return self.cost.in_loop(self.rollout(actions))
+
+    def metric(self, particles) -> np.ndarray:
+        return self.cost.metric(particles)
+
+    def improvement(self, particles) -> np.ndarray:
+        """Normalised improvement max(0, (d0 - dT) / d0) of final particles (N, 3) or (B, N, 3)."""
+        return normalised_improvement(self.d0, self.metric(particles))
+
+    def close(self):
+        self.sim.close()
