@@ -210,3 +210,23 @@ def test_shutdown_holds_or_releases(bus):
     c.start()
     c.shutdown(release=True)
     assert bus.values("torque_enable") == [0] * 16
+
+
+def test_tripped_bus_watchdog_is_rearmed(bus):
+    import time
+
+    c = make_client(bus, bus_watchdog_ms=40)
+    c.start()
+    assert bus.values("bus_watchdog") == [2] * 16
+    deadline = time.monotonic() + 3.0
+    while not all(m.watchdog_tripped for m in bus.motors.values()) and time.monotonic() < deadline:
+        time.sleep(0.02)  # a quiet bus: the motors' watchdog runs out
+        for m in bus.motors.values():
+            m.update()
+    assert bus.values("bus_watchdog") == [255] * 16
+    c.check_hardware()
+    assert bus.values("bus_watchdog") == [2] * 16
+    c.config.max_joint_speed = 0.0
+    c.write_positions(np.full(16, 0.2))
+    assert bus.value(1, "goal_position") == conversions.sim_to_ticks(np.full(16, 0.2))[1]
+    c.close()

@@ -73,6 +73,14 @@ def test_base_joints_are_left_out_with_a_warning_and_order_is_by_motor():
     assert len(plan.ignored_joints) == 17
 
 
+def test_left_hand_names():
+    left = joint_names("left")
+    plan = validate_trajectory(left, [0.5], [[0.1] * 16], side="left")
+    assert np.allclose(plan.positions, 0.1)
+    with pytest.raises(TrajectoryRejected, match="lacks hand joints: left_index_mcp_side"):
+        validate_trajectory(NAMES, [0.5], [[0.1] * 16], side="left")
+
+
 def test_speed_warning():
     plan = validate_trajectory(NAMES, [0.1], [[0.0] * 5 + [2.0] + [0.0] * 10], max_joint_speed=3.0)
     assert plan.warnings == []  # from t = 0 the start is unknown here: only point-to-point speeds count

@@ -522,10 +522,30 @@ class LeapHandClient:
             return {i: blocks[i][0] for i in ids}
 
     def check_hardware(self, ids=None) -> None:
-        """Raise HardwareFault if any motor reports a hardware error."""
+        """Raise HardwareFault if any motor reports a hardware error; re-arm a tripped bus watchdog."""
         bits = {i: b for i, b in self.hardware_errors(ids).items() if b}
         if bits:
             raise HardwareFault(bits)
+        if self.config.bus_watchdog_ms:
+            self._rearm_watchdog(tuple(self.ids if ids is None else ids))
+
+    def _rearm_watchdog(self, ids) -> None:
+        """A motor whose Bus Watchdog(98) tripped (it reads 255) has stopped and refuses goals: clear it,
+        arm it again and re-send the last command."""
+        with self.lock:
+            blocks, _ = self._group_read(ids, ct.BUS_WATCHDOG.address, 1)
+            tripped = [i for i in ids if blocks[i][0] == 0xFF]
+            if not tripped:
+                return
+            log.warning("bus watchdog tripped (the bus was quiet for %d ms) on %s: re-arming",
+                        self.config.bus_watchdog_ms, ", ".join(map(motor_label, tripped)))
+            wd = max(1, int(round(self.config.bus_watchdog_ms / 20.0)))
+            for i in tripped:
+                self._write(i, ct.BUS_WATCHDOG, 0)
+                self._write(i, ct.BUS_WATCHDOG, wd)
+            if self.commanded is not None:
+                self._last_write_time = time.monotonic()
+                self.write_positions(self.commanded)
 
     def move_to(self, q, speed: float | None = None, rate_hz: float = 100.0, timeout: float = 10.0) -> None:
         """Blocking: ramp the commanded positions to ``q`` at the joint-speed limit."""

@@ -176,7 +176,8 @@ def make_node(overrides=None, context=None):
 
             bad = limit_violations(q)
             if bad:
-                self.get_logger().warning(f"{self.p['cmd_topic']}: clamped to the joint limits: " + "; ".join(bad))
+                self.get_logger().warning(f"{self.p['cmd_topic']}: clamped to the joint limits: " + "; ".join(bad),
+                                          throttle_duration_sec=1.0)
             self.controller.command(q)
 
         def _execute(self, goal_handle):
