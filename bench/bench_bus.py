@@ -27,6 +27,7 @@ import numpy as np
 
 from dcubed_ros.bus import control_table as ct
 from dcubed_ros.bus import streamer
+from dcubed_ros.bus.errors import BusError
 from dcubed_ros.bus.leap_client import HandConfig, LeapHandClient
 from dcubed_ros.bus.sim_bus import SimBus, register_bus, unregister_bus
 from dcubed_ros.hand import JOINT_NAMES, LOWER, UPPER
@@ -43,22 +44,26 @@ def wire_ms(baud: int, fast: bool) -> float:
     return (write + read_tx + read_rx) * 10.0 / baud * 1e3
 
 
-def loop_rate(client: LeapHandClient, seconds: float) -> tuple[float, float]:
-    """Control cycles per second and p99 cycle time (ms) for ``seconds``."""
+def loop_rate(client: LeapHandClient, seconds: float) -> tuple[float, float, int]:
+    """Control cycles per second, p99 cycle time (ms) and failed cycles (read timeouts) for ``seconds``."""
     q = np.clip(np.zeros(16), LOWER, UPPER)
     client.config.max_joint_speed = 0.0
     times = []
+    failures = 0
     end = time.perf_counter() + seconds
     k = 0
     while time.perf_counter() < end:
         t0 = time.perf_counter()
         q = np.clip(q + (0.001 if k % 200 < 100 else -0.001), LOWER, UPPER)
-        client.write_positions(q)
-        client.read_state()
+        try:
+            client.write_positions(q)
+            client.read_state()
+        except BusError:
+            failures += 1
         times.append(time.perf_counter() - t0)
         k += 1
     t = np.asarray(times)
-    return len(t) / t.sum(), float(np.percentile(t, 99) * 1e3)
+    return len(t) / t.sum(), float(np.percentile(t, 99) * 1e3), failures
 
 
 def start_client(port: str, return_delay_us: int, latency_ms: float, fast: bool) -> LeapHandClient:
@@ -85,12 +90,12 @@ def bench_loops(seconds: float) -> list[dict]:
                     cleanup = (lambda n=name: unregister_bus(n))
                 try:
                     client = start_client(port, rdt, 16.0, fast)
-                    rate, p99 = loop_rate(client, seconds)
+                    rate, p99, failures = loop_rate(client, seconds)
                     client.close()
                 finally:
                     cleanup()
                 rows.append({"transport": transport, "read": "fast sync read" if fast else "sync read",
-                             "return_delay_us": rdt, "loops_per_s": rate, "p99_cycle_ms": p99,
+                             "return_delay_us": rdt, "loops_per_s": rate, "p99_cycle_ms": p99, "failed": failures,
                              "wire_ms": wire_ms(BAUD, fast) + (0 if fast else 16 * rdt * 1e-3)})
     return rows
 
@@ -132,10 +137,10 @@ def main():
           f"load average {os.getloadavg()[0]:.2f}; simulated bus at {BAUD} baud (10 bits/byte)")
     loops = bench_loops(args.seconds)
     print("\ncontrol cycle = sync write of 16 goal positions + read of pos/vel/cur of 16 motors")
-    print(f"{'transport':12} {'read':15} {'RDT us':>6} {'loops/s':>9} {'p99 ms':>8} {'wire ms':>8}")
+    print(f"{'transport':12} {'read':15} {'RDT us':>6} {'loops/s':>9} {'p99 ms':>8} {'wire ms':>8} {'failed':>6}")
     for r in loops:
         print(f"{r['transport']:12} {r['read']:15} {r['return_delay_us']:6d} {r['loops_per_s']:9.0f} "
-              f"{r['p99_cycle_ms']:8.2f} {r['wire_ms']:8.2f}")
+              f"{r['p99_cycle_ms']:8.2f} {r['wire_ms']:8.2f} {r['failed']:6d}")
     stream = bench_stream(args.stream_seconds, args.rate)
     print(f"\n{args.rate:.0f} Hz stream ({stream['cycles']} cycles, trajectory result {stream['result']}): "
           f"mean rate {stream['mean_rate_hz']:.2f} Hz, period error median {stream['median_period_error_ms']:.3f} ms, "
