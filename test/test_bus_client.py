@@ -230,3 +230,20 @@ def test_tripped_bus_watchdog_is_rearmed(bus):
     c.write_positions(np.full(16, 0.2))
     assert bus.value(1, "goal_position") == conversions.sim_to_ticks(np.full(16, 0.2))[1]
     c.close()
+
+
+def test_an_sdk_exception_does_not_leave_the_port_busy(client, monkeypatch):
+    from dcubed_ros.bus.errors import CommunicationError
+
+    def broken(*args):
+        client.port.is_using = True
+        raise IndexError("bytearray index out of range")
+
+    monkeypatch.setattr(client.ph, "fastSyncReadRx", broken)
+    assert len(client.read_state().ids) == 16  # the classic sync read took over
+    assert client.stats["fast_read_failures"] == 1
+    monkeypatch.setattr(client.ph, "readRx", broken)
+    with pytest.raises(CommunicationError, match="IndexError"):
+        client.read_state()
+    monkeypatch.undo()
+    assert len(client.read_state().ids) == 16

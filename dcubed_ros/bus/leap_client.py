@@ -122,6 +122,10 @@ class LeapHandClient:
                 self.port.is_using = False
             self.connected = False
             raise BusDisconnected(f"serial port {self.config.port}: {e}") from e
+        except Exception as e:  # noqa: BLE001 (an SDK parsing slip on a garbled packet)
+            if self.port is not None:
+                self.port.is_using = False  # else every later call is COMM_PORT_BUSY
+            raise CommunicationError(f"dynamixel-sdk {getattr(fn, '__name__', 'call')}: {e!r}") from e
 
     @staticmethod
     def _serial_exception():
@@ -482,13 +486,26 @@ class LeapHandClient:
             errors[i] = error
         return blocks, errors
 
-    def _answers(self, dxl_id: int) -> bool:
-        _model, result, _ = self._retrying(self.ph.ping, self.port, dxl_id)
-        return result == self.sdk.COMM_SUCCESS
+    def _answers(self, dxl_id: int, tries: int | None = None) -> bool:
+        """Whether the motor answers a ping (``tries`` pings at most; default 1 + ``retries``)."""
+        with self.lock:
+            for _ in range(self.config.retries + 1 if tries is None else max(1, tries)):
+                _model, result, _ = self._sdk_call(self.ph.ping, self.port, dxl_id)
+                if result == self.sdk.COMM_SUCCESS:
+                    return True
+            return False
+
+    def answers(self, dxl_id: int) -> bool:
+        """One ping: does the motor answer now?"""
+        return self._answers(dxl_id, tries=1)
 
     def _group_read(self, ids, address, length):
         if self.fast_read:
-            got = self._fast_read(ids, address, length)
+            try:
+                got = self._fast_read(ids, address, length)
+            except CommunicationError as e:
+                log.debug("fast sync read: %s", e)
+                got = None
             if got is not None:
                 self._fast_failures = 0
                 self.stats["fast_reads"] += 1

@@ -516,7 +516,7 @@ class HandController:
 
     def _retry_silent(self, now: float) -> None:
         self._next_retry = now + self.reconnect_period
-        back = [i for i in sorted(self.silent) if self.client._answers(i)]
+        back = [i for i in sorted(self.silent) if self.client.answers(i)]
         if not back:
             return
         log.warning("answering again: %s; configuring and holding", motors_label(back))
