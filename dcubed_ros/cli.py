@@ -61,6 +61,39 @@ def cmd_render(args) -> int:
     return 0
 
 
+def cmd_goals(args) -> int:
+    """Regenerate the tasks' goal shapes from their scripted demonstrations, with d0, and draw the contact sheet."""
+    from tqdm import tqdm
+
+    from .optim.cost import ShapeCost
+    from .sim import goals
+    from .sim.tasks import TASKS, build_scene, get_task
+
+    names = args.tasks.split(",") if args.tasks else list(TASKS)
+    for name in names:
+        spec = get_task(name)
+        bar = tqdm(total=spec.horizon, desc=f"{name}: 5 demonstrations", unit="step")
+        data = goals.generate(name, args.profile, arch=args.arch, progress=lambda i, s: bar.update(1))
+        bar.close()
+        start = build_scene(spec, args.profile).particles
+        d0 = [float(ShapeCost(g, len(start), args.profile).metric(start)) for g in data["goals"]]
+        path = goals.save(name, args.profile, data, d0)
+        print(f"{name}: wrote {path} (d0 = {', '.join(f'{d:.4f}' for d in d0)})")
+    if not args.no_sheet:
+        out = goals.contact_sheet(args.profile, Path(args.sheet or f"docs/tasks_{args.profile}.png"))
+        print(f"contact sheet: {out}")
+    return 0
+
+
+def cmd_sheet(args) -> int:
+    """Draw the contact sheet of the shipped goals (every task's start and its five goals)."""
+    from .sim import goals
+
+    out = goals.contact_sheet(args.profile, Path(args.out or f"docs/tasks_{args.profile}.png"))
+    print(f"contact sheet: {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dcubed", description=(
         "D-Cubed for a LEAP hand: latent-diffusion trajectory optimisation of dexterous deformable manipulation "
@@ -79,6 +112,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="multiply the profile's particle count (default: 1.0)")
     _add_common(p)
     p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("goals", help="regenerate the tasks' goals from their demonstrations (+ contact sheet)",
+                       description=cmd_goals.__doc__)
+    p.add_argument("--tasks", help="comma-separated task names (default: all six)")
+    p.add_argument("--sheet", help="contact sheet path (default: docs/tasks_<profile>.png)")
+    p.add_argument("--no-sheet", action="store_true", help="do not draw the contact sheet")
+    _add_common(p)
+    p.set_defaults(func=cmd_goals)
+
+    p = sub.add_parser("sheet", help="draw the contact sheet of the shipped goals", description=cmd_sheet.__doc__)
+    p.add_argument("--out", help="image path (default: docs/tasks_<profile>.png)")
+    _add_common(p)
+    p.set_defaults(func=cmd_sheet)
     return parser
 
 

@@ -1,0 +1,134 @@
+"""D-Cubed: gradient-free guided sampling -- the cross-entropy method inside the LDM's reverse process.
+
+Algorithm 1 of the paper, over normalised skill latents (one 15-latent trajectory per hand):
+
+    z^b ~ N(0, I), b = 1..B;  C_best = inf
+    for each reverse step i (N .. 1, or a strided subsequence of it):
+        z_best  = the lowest-cost z^b (B rollouts, decoded by the VAE, one batched simulation)
+        mu_i    = mu_theta(z_best, i)                     the LDM's posterior mean
+        if cost(mu_i) < C_best: mu_best, C_best = mu_i, cost(mu_i)     (1 more rollout)
+        z^b ~ N(mu_best, sigma_{i-1}^2 I)
+    return decode(mu_best)
+
+Every reverse step costs B + 1 rollouts. A strided schedule (K of the N trained steps, as in DDPM
+respacing: the posterior of jumping from step tau_k to tau_{k-1}) keeps the number of rollouts small; it
+is a parameter and is reported.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..hand import NUM_JOINTS
+
+
+@dataclass
+class DCubedConfig:
+    samples: int = 8  # B: candidates per reverse step
+    reverse_steps: int = 10  # K <= N: strided schedule (N = all trained steps)
+    clip_x0: float | None = 3.0  # clamp predicted clean latents (normalised units)
+    seed: int = 0
+
+
+@dataclass
+class StepRecord:
+    step: int  # 1..K
+    diffusion_step: int  # tau_k
+    evaluations: int  # rollouts so far
+    best_cost: float  # C_best so far
+    current_cost: float  # cost of this step's predicted mean mu_i
+    batch_best: float  # lowest cost among this step's B candidates
+    elapsed_s: float
+
+
+@dataclass
+class Result:
+    actions: np.ndarray  # (T, A) in [-1, 1]
+    cost: float  # in-loop cost of `actions`
+    evaluations: int
+    history: list[StepRecord] = field(default_factory=list)
+    cancelled: bool = False
+
+
+def strided_schedule(alphas_cumprod: torch.Tensor, k: int):
+    """The K diffusion steps to visit (descending) and, per step, the respaced posterior coefficients
+    (coef_x0, coef_xt, variance) of p(z_{tau_{k-1}} | z_{tau_k})."""
+    n = len(alphas_cumprod)
+    k = max(1, min(int(k), n))
+    taus = np.unique(np.round(np.linspace(0, n - 1, k)).astype(int))[::-1]
+    abar = alphas_cumprod.double()
+    coefs = []
+    for j, t in enumerate(taus):
+        a_t = abar[t]
+        a_prev = abar[taus[j + 1]] if j + 1 < len(taus) else torch.tensor(1.0, dtype=torch.float64)
+        beta = 1 - a_t / a_prev
+        coefs.append(((a_prev.sqrt() * beta / (1 - a_t)).item(),
+                      ((1 - a_prev) * (a_t / a_prev).sqrt() / (1 - a_t)).item(),
+                      (beta * (1 - a_prev) / (1 - a_t)).item()))
+    return [int(t) for t in taus], coefs
+
+
+class DCubed:
+    """Optimise one task problem with the skills' LDM; `problem` scores B candidates at once and
+    `mean_problem` (one environment) scores the predicted means."""
+
+    def __init__(self, skills, problem, mean_problem, cfg: DCubedConfig | None = None):
+        self.skills, self.problem, self.mean_problem = skills, problem, mean_problem
+        self.cfg = cfg or DCubedConfig()
+        if problem.n_envs != self.cfg.samples:
+            raise ValueError(f"problem simulates {problem.n_envs} candidates, D-Cubed samples {self.cfg.samples}")
+        self.n_hands = problem.spec.n_hands
+        self.fixed_base = problem.spec.fixed_base
+        if problem.horizon != skills.horizon:
+            raise ValueError(f"task horizon {problem.horizon} != skill trajectory length {skills.horizon}")
+
+    # latents are (B, hands, 15, Z); the LDM sees each hand's trajectory separately
+    def _flat(self, z):
+        return z.reshape(-1, *z.shape[2:])
+
+    def _unflat(self, z):
+        return z.reshape(-1, self.n_hands, *z.shape[1:])
+
+    def actions(self, z: torch.Tensor) -> np.ndarray:
+        """Latents (B, hands, 15, Z) -> actions (B, T, hands * A) for the problem's action contract."""
+        a = self.skills.decode(self._flat(z))  # (B * hands, T, 22)
+        if self.fixed_base:
+            a = a[..., :NUM_JOINTS]
+        a = a.reshape(z.shape[0], self.n_hands, a.shape[1], a.shape[2]).permute(0, 2, 1, 3)
+        return a.reshape(z.shape[0], a.shape[1], -1).cpu().numpy().astype(np.float64)
+
+    @torch.no_grad()
+    def run(self, progress=None, should_stop=None) -> Result:
+        """Run the optimisation. `progress(record)` is called after every reverse step; `should_stop()`
+        returning True ends it after the current step (the best so far is returned)."""
+        cfg, sk = self.cfg, self.skills
+        gen = torch.Generator(device=sk.device).manual_seed(cfg.seed)
+        taus, coefs = strided_schedule(sk.ldm.alphas_cumprod, cfg.reverse_steps)
+        shape = (cfg.samples, self.n_hands, sk.n_latents, sk.latent_dim)
+        z = torch.randn(shape, generator=gen, device=sk.device)
+        mu_best, c_best, evaluations = None, np.inf, 0
+        history, start, cancelled = [], time.perf_counter(), False
+        for k, (tau, (c_x0, c_xt, var)) in enumerate(zip(taus, coefs), start=1):
+            costs = self.problem.evaluate(self.actions(z))
+            evaluations += len(costs)
+            z_best = z[int(np.argmin(costs))][None]
+            x0 = sk.ldm.predict_x0(self._flat(z_best), tau, cfg.clip_x0)
+            mu = self._unflat(c_x0 * x0 + c_xt * self._flat(z_best))
+            cost_mu = float(self.mean_problem.evaluate(self.actions(mu))[0])
+            evaluations += 1
+            if cost_mu < c_best:
+                mu_best, c_best = mu, cost_mu
+            record = StepRecord(k, tau, evaluations, c_best, cost_mu, float(np.min(costs)),
+                                time.perf_counter() - start)
+            history.append(record)
+            if progress is not None:
+                progress(record)
+            if should_stop is not None and should_stop():
+                cancelled = k < len(taus)
+                break
+            noise = torch.randn(shape, generator=gen, device=sk.device)
+            z = mu_best + (var ** 0.5) * noise
+        return Result(self.actions(mu_best)[0], c_best, evaluations, history, cancelled)
