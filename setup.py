@@ -80,6 +80,7 @@ setup(
             "leap_driver = dcubed_ros.nodes.leap_driver:main",
             "recorder = dcubed_ros.nodes.recorder:main",
             "replay = dcubed_ros.nodes.replay:main",
+            "leap_hand_sim = dcubed_ros.bus.pty_server:main",
         ],
     },
 )
