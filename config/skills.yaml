@@ -16,7 +16,7 @@ common:
     seed: 0
     holdout_fraction: 0.1      # the last 10% of episodes are held out of training (for checks and tests)
   vae:
-    latent_dim: 32
+    latent_dim: 16
     kl_weight: 1.0e-3          # beta on KL(q(z|a) || N(0, I)); the reconstruction term is the summed squared
                                # error of the H x 22 chunk (a unit-variance Gaussian NLL up to a factor 2)
   ldm:
@@ -24,6 +24,8 @@ common:
     cosine_s: 0.008
     max_beta: 0.999
     dropout: 0.0
+    skip: true                 # G = sqrt(abar) z_i + sqrt(1 - abar) F: still an x0 prediction (ldm.py)
+    loss_weight: snr+1         # x0 loss weighted by 1 / (1 - abar_i); "uniform" is the paper's plain x0 loss
 
 quick:
   vae:
@@ -38,9 +40,9 @@ quick:
   ldm:
     n_layer: 4
     n_head: 4
-    n_embd: 128
+    n_embd: 64
   ldm_train:
-    steps: 4000
+    steps: 9000
     batch_size: 128
     lr: 5.0e-4
     weight_decay: 0.0

@@ -20,6 +20,14 @@ function a sampler needs: the mean and variance of the paper's equations,
 
 so beta~_0 = 0: the last step returns the prediction itself.
 
+G is parameterised with a skip connection (the preconditioning of Karras et al. 2022 for unit-variance data,
+in variance-preserving form): G(z_i, i) = sqrt(abar_i) z_i + sqrt(1 - abar_i) F(z_i, i), F the transformer.
+G still predicts z_0 and is trained on the x0 loss; the skip only spares the network learning the identity
+at small noise, where plain x0-prediction of a small network is least accurate (`skip: false` turns it off).
+With the skip the x0 error at step i is (1 - abar_i) times F's error, so the paper's uniform x0 loss would
+all but ignore the small-noise steps; the default weights step i by 1 / (1 - abar_i) ("SNR + 1", which
+makes F's error count equally at every step; `loss_weight: uniform` is the paper's plain x0 loss).
+
 The model works on *normalised* latents: the VAE's latent means minus their per-dimension mean, divided by
 their per-dimension std, both computed on the training set and stored in the model (buffers, saved in the
 checkpoint). `normalise` / `unnormalise` convert; everything diffusion-related is in normalised units.
@@ -46,6 +54,8 @@ class LDMConfig:
     diffusion_steps: int = 200
     cosine_s: float = 0.008
     max_beta: float = 0.999
+    skip: bool = True         # G(z_i, i) = sqrt(abar_i) z_i + sqrt(1 - abar_i) F(z_i, i) (see the module doc)
+    loss_weight: str = "snr+1"  # per-step weight of the x0 loss: "uniform" (the paper's) or "snr+1" = 1 / (1 - abar_i)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -212,14 +222,23 @@ class LatentDiffusion(nn.Module):
         return self._at(self.sqrt_abar, i) * z0 + self._at(self.sqrt_one_minus_abar, i) * noise
 
     def loss(self, z0: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Mean squared error of the x0 prediction at uniformly drawn steps (normalised latents (B, 15, Z))."""
+        """Squared error of the x0 prediction at uniformly drawn steps (normalised latents (B, 15, Z)),
+        weighted per step by `loss_weight`."""
         i = torch.randint(0, self.n_steps, (z0.shape[0],), device=z0.device, generator=generator)
         noise = torch.randn(z0.shape, device=z0.device, generator=generator)
-        return F.mse_loss(self.denoiser(self.q_sample(z0, i, noise), i), z0)
+        err = ((self.predict_x0(self.q_sample(z0, i, noise), i) - z0) ** 2).mean(dim=(1, 2))
+        if self.cfg.loss_weight == "snr+1":
+            err = err / self.sqrt_one_minus_abar[i] ** 2
+        elif self.cfg.loss_weight != "uniform":
+            raise ValueError(f"unknown loss_weight {self.cfg.loss_weight!r}")
+        return err.mean()
 
     # -- reverse process
     def predict_x0(self, z_i: torch.Tensor, i, clip: float | None = None) -> torch.Tensor:
-        x0 = self.denoiser(z_i, self._steps(i, z_i))
+        i = self._steps(i, z_i)
+        x0 = self.denoiser(z_i, i)
+        if self.cfg.skip:
+            x0 = self._at(self.sqrt_abar, i) * z_i + self._at(self.sqrt_one_minus_abar, i) * x0
         return x0.clamp(-clip, clip) if clip is not None else x0
 
     def posterior(self, z_i: torch.Tensor, i, clip: float | None = None):

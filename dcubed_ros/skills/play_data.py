@@ -52,6 +52,13 @@ PINCH = {
     "middle": np.array([0, 0, 0, 0,  -0.77, 0.86, 0.74, 0.65,  0, 0, 0, 0,  1.10, 0.61, 0.74, 0.53]),
     "ring": np.array([0, 0, 0, 0,  0, 0, 0, 0,  -0.86, 0.91, 0.70, 0.57,  1.54, 0.66, 0.71, 0.53]),
 }
+# Postural synergies (rows, sim radians at weight 1): how a human hand's joints move together.
+SYNERGIES = np.array([
+    FIST - OPEN,                                                                      # close the hand
+    [0, 0.3, 0.3, 0.2, 0, 0.2, 0.2, 0.1, 0, 0.1, 0.1, 0.1, 1.4, 0.9, 0.6, 0.5],          # thumb opposition
+    [0.7, 0, 0, 0, 0.1, 0, 0, 0, -0.7, 0, 0, 0, 0.3, 0, 0, 0],                         # spread the fingers
+    [0, 1.2, 0.8, 0.6, 0, -0.6, -0.4, -0.3, 0, -0.6, -0.4, -0.3, 0, 0, 0, 0],          # index against the rest
+])
 MARGIN = 0.03  # rad kept from every joint limit by the generator's targets
 MOTIONS = {  # finger motion kinds and how often each is chosen
     "open_close": 0.24, "single_finger": 0.24, "pinch": 0.2, "spread": 0.1, "free": 0.22,
@@ -258,7 +265,7 @@ def _finger_target(rng, q: np.ndarray) -> np.ndarray:
         closed = float(np.mean(q[FORWARD])) / FIST[1]
         c = rng.uniform(0.0, 0.3) if closed > 0.5 else rng.uniform(0.55, 1.0)
         target = (1 - c) * (OPEN + rng.uniform(-0.15, 0.05) * np.isin(np.arange(16), FORWARD)) + c * FIST
-        target = target + rng.normal(0, 0.06, NUM_JOINTS)
+        target = target + rng.normal(0, 0.03, NUM_JOINTS)
         target[SIDE] = rng.normal(0, 0.12, 3) * (1 - c)
     elif kind == "single_finger":
         finger = rng.choice(list(FINGER_JOINTS))
@@ -288,10 +295,9 @@ def _finger_target(rng, q: np.ndarray) -> np.ndarray:
         if rng.random() < 0.5:
             target[SIDE] *= -0.4            # press the fingers together instead
         target[FORWARD] = np.minimum(target[FORWARD], 0.4)
-    else:  # free: a random comfortable pose with the finger couplings of a human hand
-        target = rng.uniform(lo + 0.15 * (hi - lo), hi - 0.15 * (hi - lo))
-        target[DIP] = 0.75 * target[PIP] + rng.normal(0, 0.1, 3)
-        target[SIDE] = rng.normal(0, 0.3, 3)
+    else:  # free: a pose mixed from postural synergies (closing, thumb opposition, spread, index vs others)
+        c = rng.uniform([0.0, 0.0, -0.6, -0.5], [1.0, 1.0, 0.8, 0.5])
+        target = RELAXED * 0.5 + SYNERGIES.T @ c + rng.normal(0, 0.03, NUM_JOINTS)
     return np.clip(target, lo, hi)
 
 

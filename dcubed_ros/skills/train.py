@@ -61,7 +61,8 @@ def build_ldm(cfg: dict, latent_dim: int) -> LatentDiffusion:
     return LatentDiffusion(LDMConfig(latent_dim=latent_dim, n_tokens=cfg["trajectory_steps"] // cfg["skill_horizon"],
                                      n_layer=m["n_layer"], n_head=m["n_head"], n_embd=m["n_embd"],
                                      dropout=m["dropout"], diffusion_steps=m["diffusion_steps"],
-                                     cosine_s=m["cosine_s"], max_beta=m["max_beta"]))
+                                     cosine_s=m["cosine_s"], max_beta=m["max_beta"], skip=m.get("skip", True),
+                                     loss_weight=m.get("loss_weight", "snr+1")))
 
 
 def vae_from_checkpoint(data: dict, device="cpu") -> SkillVAE:
