@@ -24,6 +24,10 @@ common:
     base_rotation_rad: 0.015   # per env step, axis-angle, applied in the world frame about the wrist
 
 quick:
+  optim:
+    dcubed:
+      samples: 8               # B candidates per reverse step
+      reverse_steps: 10        # strided schedule over the LDM's 200 steps: 10 x (8 + 1) = 90 rollouts
   sim:
     n_grid: 48                 # fingers (radius 0.022 at hand scale 2) stay ~2 cells thick
     bound: 3                   # wall thickness in grid cells (slip walls, sticky floor); floor at 3/48
@@ -32,6 +36,10 @@ quick:
     particles: 2000            # per 10k-particle object of the paper profile (tasks scale by this)
 
 paper:
+  optim:
+    dcubed:
+      samples: 16
+      reverse_steps: 50        # 50 x 17 = 850 rollouts (the full 200 steps: reverse_steps: 200)
   sim:
     n_grid: 64
     bound: 3                   # as DexDeform: floor at 3/64

@@ -1,13 +1,25 @@
-"""planner node: runs a D-Cubed optimisation and publishes the open-loop trajectory."""
+"""planner node: runs a D-Cubed optimisation and publishes the open-loop trajectory.
+
+A thin shell over ``dcubed_ros.optim.planning``: one worker thread owns the simulator and runs every plan
+(the one at start-up when ``plan_on_start`` is set, and each ``dcubed_msgs/Plan`` action goal); progress
+goes to /dcubed/progress and the action feedback, the result to /dcubed/trajectory (transient local, so a
+driver started later still receives it) and to the action result, and the run's files to ``output_dir``.
+"""
 import argparse
+import queue
+import signal
 import sys
+import threading
+import time
+from pathlib import Path
 
 DESCRIPTION = (
     "Run a D-Cubed trajectory optimisation (latent diffusion skills + cross-entropy selection against "
     "the batched MPM simulator) for a task and goal, then publish the open-loop "
     "trajectory_msgs/JointTrajectory on /dcubed/trajectory (transient local, so a driver that starts "
-    "later still receives it) and optimisation progress on /dcubed/progress. Parameters: "
-    "config/planner.yaml (pass with --ros-args --params-file)."
+    "later still receives it) and optimisation progress on /dcubed/progress; serves the dcubed_msgs/Plan "
+    "action on /dcubed/plan (cancel stops the optimisation after the current diffusion step). "
+    "Parameters: config/planner.yaml (pass with --ros-args --params-file); the options below override them."
 )
 
 
@@ -15,16 +27,204 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planner", description=DESCRIPTION)
     parser.add_argument("--task", help="task name, e.g. folding (parameter 'task')")
     parser.add_argument("--goal-index", type=int, help="index of the goal shape (parameter 'goal_index')")
-    parser.add_argument("--method", help="dcubed or a baseline (parameter 'method')")
+    parser.add_argument("--method", help="dcubed (parameter 'method')")
     parser.add_argument("--profile", help="quick (CPU) or paper (GPU) (parameter 'profile')")
+    parser.add_argument("--budget", type=int, help="simulator rollouts, 0 = profile default (parameter 'budget')")
+    parser.add_argument("--samples", type=int, help="D-Cubed candidates per step, 0 = profile default")
+    parser.add_argument("--output-dir", help="folder for the run files (parameter 'output_dir')")
+    parser.add_argument("--no-plan-on-start", action="store_true", help="wait for a Plan action goal instead")
+    parser.add_argument("--exit-after-plan", action="store_true",
+                        help="exit once the start-up plan is published and `linger_s` has passed")
     return parser
 
 
+def _defaults() -> dict:
+    from dcubed_ros.config import load_yaml
+
+    return load_yaml("planner.yaml")["planner"]["ros__parameters"]
+
+
+def make_node(overrides=None):
+    from builtin_interfaces.msg import Duration
+    from rclpy.action import ActionServer, CancelResponse, GoalResponse
+    from rclpy.callback_groups import ReentrantCallbackGroup
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from dcubed_msgs.action import Plan as PlanAction
+    from dcubed_msgs.msg import OptimisationProgress
+    from dcubed_ros.optim.planning import PlanRequest, make_plan, save_plan
+
+    class Job:
+        """One optimisation for the worker: its request, how to report, and how to cancel it."""
+
+        def __init__(self, request, on_progress=None):
+            self.request, self.on_progress = request, on_progress
+            self.cancel = threading.Event()
+            self.done = threading.Event()
+            self.plan, self.error, self.message = None, None, None
+
+    class Planner(Node):
+        def __init__(self):
+            super().__init__("planner")
+            defaults = _defaults()
+            defaults.update(overrides or {})
+            for name, value in defaults.items():
+                self.declare_parameter(name, value)
+            self.p = {name: self.get_parameter(name).value for name in defaults}
+            latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self.traj_pub = self.create_publisher(JointTrajectory, self.p["trajectory_topic"], latched)
+            self.progress_pub = self.create_publisher(OptimisationProgress, self.p["progress_topic"], 10)
+            self.jobs: "queue.Queue[Job]" = queue.Queue()
+            self.current: Job | None = None
+            self.published = threading.Event()
+            self.worker = threading.Thread(target=self._work, name="planner-worker", daemon=True)
+            self.worker.start()
+            self.action = ActionServer(self, PlanAction, self.p["action_name"], execute_callback=self._execute,
+                                       goal_callback=lambda g: GoalResponse.ACCEPT,
+                                       cancel_callback=self._on_cancel, callback_group=ReentrantCallbackGroup())
+            if self.p["plan_on_start"]:
+                self.jobs.put(Job(self._request_from(None)))
+            self.get_logger().info(f"planner up: task {self.p['task']} goal {self.p['goal_index']} "
+                                   f"({self.p['method']}, {self.p['profile']} profile)")
+
+        # ------------------------------------------------------------------ requests
+        def _request_from(self, goal):
+            p = self.p
+            if goal is None:
+                return PlanRequest(p["task"], int(p["goal_index"]), p["method"], p["profile"], int(p["seed"]),
+                                   int(p["budget"]), p["arch"] or None, int(p["samples"]) or None)
+            return PlanRequest(goal.task or p["task"], int(goal.goal_index), goal.method or p["method"],
+                               goal.profile or p["profile"], int(goal.seed), int(goal.budget) or int(p["budget"]),
+                               p["arch"] or None, int(p["samples"]) or None)
+
+        # ------------------------------------------------------------------ worker (owns the simulator)
+        def _work(self):
+            while True:
+                job = self.jobs.get()
+                if job is None:
+                    return
+                self.current = job
+                try:
+                    self._run(job)
+                except Exception as e:  # a bad request or a failed optimisation must not kill the node
+                    job.error = f"{type(e).__name__}: {e}"
+                    self.get_logger().error(f"plan failed: {job.error}")
+                finally:
+                    self.current = None
+                    job.done.set()
+
+        def _run(self, job):
+            req, t0 = job.request, time.perf_counter()
+            self.get_logger().info(f"planning {req.task} goal {req.goal_index} with {req.method}")
+
+            def progress(rec):
+                msg = OptimisationProgress()
+                msg.header.stamp = self.get_clock().now().to_msg()
+                msg.task, msg.method = req.task, req.method
+                msg.step, msg.total_steps = int(rec.step), int(rec.total_steps)
+                msg.evaluations, msg.best_cost, msg.current_cost = int(rec.evaluations), rec.best_cost, rec.current_cost
+                msg.normalised_improvement = float(rec.improvement)  # in-loop estimate; the result has the metric
+                msg.elapsed_s = time.perf_counter() - t0
+                self.progress_pub.publish(msg)
+                if job.on_progress:
+                    job.on_progress(msg)
+
+            plan = make_plan(req, progress=progress, should_stop=job.cancel.is_set)
+            out = Path(self.p["output_dir"]) / time.strftime(f"%Y%m%d-%H%M%S-{req.task}-{req.goal_index}")
+            files = save_plan(plan, out, float(self.p["step_duration_s"]), render=bool(self.p["render_video"]))
+            job.plan, job.message = plan, (f"{'cancelled' if plan.cancelled else 'done'}: normalised improvement "
+                                           f"{plan.improvement:.3f} after {plan.evaluations} rollouts; files in {out}")
+            job.trajectory = self._trajectory_msg(plan)
+            if not plan.cancelled:
+                self.traj_pub.publish(job.trajectory)
+                self.published.set()
+            self.get_logger().info(job.message + f" ({', '.join(p.name for p in files.values())})")
+
+        def _trajectory_msg(self, plan):
+            msg = JointTrajectory()
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.joint_names = list(plan.joint_names)
+            dt = float(self.p["step_duration_s"])
+            for i, row in enumerate(plan.positions):
+                t = i * dt
+                point = JointTrajectoryPoint(positions=[float(v) for v in row])
+                point.time_from_start = Duration(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
+                msg.points.append(point)
+            return msg
+
+        # ------------------------------------------------------------------ the Plan action
+        def _on_cancel(self, goal_handle):
+            return CancelResponse.ACCEPT
+
+        def _execute(self, goal_handle):
+            job = Job(self._request_from(goal_handle.request),
+                      on_progress=lambda m: goal_handle.publish_feedback(PlanAction.Feedback(progress=m)))
+            self.jobs.put(job)
+            while not job.done.wait(0.1):
+                if goal_handle.is_cancel_requested:
+                    job.cancel.set()
+            result = PlanAction.Result()
+            if job.error:
+                result.success, result.message = False, job.error
+                goal_handle.abort()
+                return result
+            result.trajectory = job.trajectory
+            result.final_cost = job.plan.final_distance
+            result.normalised_improvement = job.plan.improvement
+            result.message = job.message
+            if job.plan.cancelled or goal_handle.is_cancel_requested:
+                result.success = False
+                goal_handle.canceled()
+            else:
+                result.success = True
+                goal_handle.succeed()
+            return result
+
+        def shutdown(self):
+            if self.current is not None:
+                self.current.cancel.set()
+            self.jobs.put(None)
+
+    return Planner()
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     # parse_known_args: ROS arguments (--ros-args ...) are not ours to reject.
-    build_parser().parse_known_args(argv)
-    print("planner: this node is not implemented yet in this version", file=sys.stderr)
-    return 2
+    args, rest = build_parser().parse_known_args(argv)
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    overrides = {k: v for k, v in {"task": args.task, "goal_index": args.goal_index, "method": args.method,
+                                   "profile": args.profile, "budget": args.budget, "samples": args.samples,
+                                   "output_dir": args.output_dir}.items() if v is not None}
+    if args.no_plan_on_start:
+        overrides["plan_on_start"] = False
+    rclpy.init(args=["planner"] + rest, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    node = make_node(overrides)
+    executor = MultiThreadedExecutor(num_threads=4)
+    executor.add_node(node)
+    published_at = None
+    try:
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+            if args.exit_after_plan and node.published.is_set():
+                published_at = published_at or time.monotonic()
+                if time.monotonic() - published_at > float(node.p["linger_s"]):
+                    break
+    finally:
+        node.shutdown()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == "__main__":

@@ -42,6 +42,8 @@ class StepRecord:
     current_cost: float  # cost of this step's predicted mean mu_i
     batch_best: float  # lowest cost among this step's B candidates
     elapsed_s: float
+    total_steps: int = 0  # K
+    improvement: float = 0.0  # max(0, 1 - best_cost / initial in-loop cost): a progress estimate
 
 
 @dataclass
@@ -122,7 +124,8 @@ class DCubed:
             if cost_mu < c_best:
                 mu_best, c_best = mu, cost_mu
             record = StepRecord(k, tau, evaluations, c_best, cost_mu, float(np.min(costs)),
-                                time.perf_counter() - start)
+                                time.perf_counter() - start, len(taus),
+                                max(0.0, 1.0 - c_best / max(self.problem.d0_in_loop, 1e-12)))
             history.append(record)
             if progress is not None:
                 progress(record)

@@ -33,6 +33,13 @@ class Problem:
             self._d0 = float(self.cost.metric(self.initial_state["x"][0]))
         return self._d0
 
+    @property
+    def d0_in_loop(self) -> float:
+        """In-loop cost of the initial state (for progress estimates; cheap)."""
+        if getattr(self, "_d0_loop", None) is None:
+            self._d0_loop = float(self.cost.in_loop(self.initial_state["x"][:1])[0])
+        return self._d0_loop
+
     def rollout(self, actions) -> np.ndarray:
         """Final particles (B, N, 3) of B action sequences (B, T, A), each from the initial state."""
         actions = np.asarray(actions)

@@ -1,0 +1,186 @@
+"""Planning as the `planner` node and `dcubed plan` do it, without ROS: optimise, then turn the action
+sequence into the open-loop joint trajectory the hand executes, and save what a person wants to look at.
+
+    plan = make_plan(PlanRequest(task="folding", goal_index=0))
+    save_plan(plan, "runs/folding-0")      # actions.npy, trajectory.json, curve.png, rollout.mp4, summary.json
+
+The trajectory holds absolute joint positions (sim convention, radians) at every env step, named as in the
+hand table (`left_` prefix for a left hand), plus the wrist's motion as `base_x/y/z` (displacement from the
+start, sim units) and `base_rx/ry/rz` (rotation vector from the start), which the LEAP hand cannot execute
+and the driver leaves out.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .. import config
+from ..hand import joint_names
+from ..sim.hand_rig import HandRig
+from ..sim.tasks import build_scene, get_task
+from .problem import Problem
+
+METHODS = ("dcubed",)
+BASE_NAMES = ("base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz")
+
+
+@dataclass
+class PlanRequest:
+    task: str = "folding"
+    goal_index: int = 0
+    method: str = "dcubed"
+    profile: str = "quick"
+    seed: int = 0
+    budget: int = 0  # simulator rollouts; 0 = the profile's default
+    arch: str | None = None
+    samples: int | None = None  # D-Cubed's B; None = the profile's
+
+
+@dataclass
+class Plan:
+    request: PlanRequest
+    actions: np.ndarray  # (T, A)
+    joint_names: list[str]
+    positions: np.ndarray  # (T + 1, J): the start, then after every env step
+    cost: float  # in-loop cost of the actions
+    d0: float  # metric distance of the start to the goal
+    final_distance: float  # metric distance of the plan's final state
+    improvement: float  # max(0, (d0 - dT) / d0)
+    evaluations: int
+    history: list = field(default_factory=list)  # one record per optimisation step
+    cancelled: bool = False
+    elapsed_s: float = 0.0
+    final_particles: np.ndarray | None = None
+
+
+def optimiser_settings(method: str, profile: str) -> dict:
+    settings = config.profile(profile).get("optim", {})
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; available: {', '.join(METHODS)}")
+    return dict(settings.get(method, {}))
+
+
+def joint_trajectory(task: str, profile: str, actions: np.ndarray):
+    """Joint names and absolute positions (T + 1, J) that an action sequence (T, A) drives the hands through."""
+    spec = get_task(task)
+    scene = build_scene(spec, profile)
+    act = config.profile(profile)["action"]
+    rig = HandRig(1, scene.hands, scene.hand_scale, scene.fixed_base, 1, act["joint_delta_rad"],
+                  act["base_translation"], act["base_rotation_rad"])
+    names = []
+    for side in rig.sides:
+        prefix = "left_" if side == "left" else ""
+        names += joint_names(side) + [prefix + n for n in BASE_NAMES]
+    R0, t0 = rig.base_R[0].copy(), rig.base_t[0].copy()
+
+    def snapshot():
+        row = []
+        for h in range(rig.H):
+            rel = rig.base_R[0, h] @ R0[h].T
+            angle = np.arccos(np.clip((np.trace(rel) - 1) / 2, -1, 1))
+            axis = np.array([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
+            rotvec = axis / (2 * np.sin(angle)) * angle if angle > 1e-9 else np.zeros(3)
+            row += list(rig.q[0, h]) + list(rig.base_t[0, h] - t0[h]) + list(rotvec)
+        return row
+
+    rows = [snapshot()]
+    for a in np.clip(np.asarray(actions, dtype=np.float64), -1, 1):
+        rig.step(a[None])
+        rows.append(snapshot())
+    return names, np.array(rows)
+
+
+def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) -> Plan:
+    """Run the optimisation of `req`. `progress(record)` after every step; `should_stop()` cancels."""
+    from ..skills.pretrained import load_skills
+    from .dcubed import DCubed, DCubedConfig
+
+    settings = optimiser_settings(req.method, req.profile)
+    samples = int(req.samples or settings.get("samples", 8))
+    steps = int(settings.get("reverse_steps", 10))
+    if req.budget:
+        steps = max(1, int(req.budget) // (samples + 1))  # each reverse step costs B + 1 rollouts
+    skills = skills or load_skills(req.profile)
+    start = time.perf_counter()
+    problem = Problem(req.task, req.goal_index, req.profile, n_envs=samples, arch=req.arch)
+    mean_problem = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch)
+    try:
+        cfg = DCubedConfig(samples=samples, reverse_steps=steps, seed=req.seed)
+        result = DCubed(skills, problem, mean_problem, cfg).run(progress, should_stop)
+        final = mean_problem.rollout(result.actions[None])[0]
+        d0 = problem.d0
+        dT = float(problem.metric(final))
+    finally:
+        problem.close()
+        mean_problem.close()
+    names, positions = joint_trajectory(req.task, req.profile, result.actions)
+    return Plan(req, result.actions, names, positions, result.cost, d0, dT,
+                float(max(0.0, (d0 - dT) / max(d0, 1e-12))), result.evaluations,
+                [asdict(r) for r in result.history], result.cancelled, time.perf_counter() - start, final)
+
+
+def save_plan(plan: Plan, out_dir, step_duration_s: float = 0.05, render: bool = True) -> dict:
+    """Write the plan's files into out_dir; returns {name: path}."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"actions": out / "actions.npy", "trajectory": out / "trajectory.json", "curve": out / "curve.png",
+             "summary": out / "summary.json"}
+    np.save(paths["actions"], plan.actions.astype(np.float32))
+    with open(paths["trajectory"], "w") as f:
+        json.dump({"joint_names": plan.joint_names, "step_duration_s": step_duration_s,
+                   "time_from_start_s": [i * step_duration_s for i in range(len(plan.positions))],
+                   "positions": np.round(plan.positions, 6).tolist()}, f)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ev = [h["evaluations"] for h in plan.history]
+    ax.plot(ev, [h["best_cost"] for h in plan.history], "o-", label="best (in-loop cost)")
+    ax.plot(ev, [h["batch_best"] for h in plan.history], ".", alpha=0.6, label="best of the step's samples")
+    ax.set_xlabel("simulator rollouts")
+    ax.set_ylabel("Sinkhorn cost")
+    ax.set_title(f"{plan.request.method} on {plan.request.task} goal {plan.request.goal_index}: "
+                 f"improvement {plan.improvement:.3f}")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(paths["curve"], dpi=110)
+    plt.close(fig)
+    if render:
+        paths["video"] = render_plan(plan, out / "rollout.mp4")
+    summary = {"request": asdict(plan.request), "cost": plan.cost, "d0": plan.d0,
+               "final_distance": plan.final_distance, "normalised_improvement": plan.improvement,
+               "evaluations": plan.evaluations, "cancelled": plan.cancelled, "elapsed_s": plan.elapsed_s,
+               "history": plan.history, "files": {k: str(v) for k, v in paths.items()}}
+    with open(paths["summary"], "w") as f:
+        json.dump(summary, f, indent=1)
+    return paths
+
+
+def render_plan(plan: Plan, path, every: int = 3):
+    """A video of the plan's rollout beside its goal (front and top views)."""
+    from ..sim.goals import load_goal
+    from ..sim.render import render_views, write_video
+    from ..sim.tasks import make_simulator
+
+    req = plan.request
+    sim = make_simulator(req.task, req.profile, n_envs=1, arch=req.arch)
+    goal = load_goal(req.task, req.goal_index, req.profile)
+    goal_panel = render_views(goal, None, views=("front",), title=f"goal {req.goal_index}")
+    frames = []
+
+    def frame(i, s):
+        if i % every == 0 or i == len(plan.actions) - 1:
+            img = s.render(views=("front", "top"), title=f"{req.task} step {i + 1}")
+            frames.append(np.concatenate([img, goal_panel], axis=1))
+
+    try:
+        sim.rollout(plan.actions[None], callback=frame)
+    finally:
+        sim.close()
+    return write_video(frames, path, fps=15)
