@@ -94,6 +94,20 @@ def cmd_sheet(args) -> int:
     return 0
 
 
+def cmd_demo(args) -> int:
+    """The main job: planner (D-Cubed), leap_driver on the simulated bus and recorder as real ROS 2 nodes;
+    the plan is executed on the simulated hand and everything lands in one run folder."""
+    from .demo import run_demo
+
+    summary = run_demo(args.task, args.goal, args.profile, args.budget, args.samples, args.out,
+                       "" if args.arch == "auto" else args.arch)
+    plan = summary.get("plan", {})
+    ok = summary.get("execution", {}).get("error_code") == 0
+    print(f"{'done' if ok else 'FAILED'}: normalised improvement {plan.get('normalised_improvement', float('nan')):.3f}, "
+          f"video {plan.get('files', {}).get('video')}, log {', '.join(summary['mcap']) or 'none'}")
+    return 0 if ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dcubed", description=(
         "D-Cubed for a LEAP hand: latent-diffusion trajectory optimisation of dexterous deformable manipulation "
@@ -120,6 +134,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-sheet", action="store_true", help="do not draw the contact sheet")
     _add_common(p)
     p.set_defaults(func=cmd_goals)
+
+    p = sub.add_parser("demo", help="the main job: plan, execute on the simulated hand, record",
+                       description=cmd_demo.__doc__)
+    p.add_argument("--task", default="folding")
+    p.add_argument("--goal", type=int, default=0, help="goal index (default: 0)")
+    p.add_argument("--budget", type=int, default=0, help="simulator rollouts; 0 = the profile's default")
+    p.add_argument("--samples", type=int, default=0, help="D-Cubed candidates per step; 0 = the profile's default")
+    p.add_argument("--out", default="runs", help="parent folder of the run folder (default: runs)")
+    _add_common(p)
+    p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("sheet", help="draw the contact sheet of the shipped goals", description=cmd_sheet.__doc__)
     p.add_argument("--out", help="image path (default: docs/tasks_<profile>.png)")
