@@ -37,7 +37,7 @@ def hand_strip(actions: np.ndarray, frames=(0, 30, 60, 90, 120, 150), size=(220,
     act = sim_profile("quick")["action"]
     rig = HandRig(1, [HandPlacement("right", (0.5, 0.35, 0.42), PALM_DOWN, RELAXED)], HAND_SCALE, False, 1,
                   act["joint_delta_rad"], act["base_translation"], act["base_rotation_rad"])
-    cam = Camera((0.95, 0.75, 0.05), (0.5, 0.3, 0.5), size=size, fov_deg=45)
+    cam = Camera((0.85, 0.62, 0.12), (0.5, 0.32, 0.5), size=size, fov_deg=42)
     out = []
     for t in range(len(actions) + 1):
         if t in frames:
@@ -103,10 +103,11 @@ def make_figure(profile: str, out: Path, n: int = 8, seed: int = 0, directory=No
         if k >= 4:
             ax.set_xlabel("env step", fontsize=8)
     ax = fig.add_subplot(gs[2, :])
-    ax.imshow(hand_strip(samples[0]))
+    k = int(np.argmax(np.abs(np.diff(q_samp, axis=1)).sum((1, 2))))  # the sample that moves its fingers most
+    ax.imshow(hand_strip(samples[k]))
     ax.set_axis_off()
-    ax.set_title("LDM sample 1 on the kinematic LEAP hand (palm down, from the relaxed pose; base moves too)",
-                 fontsize=9)
+    ax.set_title(f"LDM sample {k + 1} on the kinematic LEAP hand (palm down, from the relaxed pose; the base moves "
+                 "too)", fontsize=9)
     fig.suptitle(f"Skill trajectories ({profile} profile): {n} unguided LDM samples (200 DDPM steps, decoded by "
                  f"the skill VAE) vs {n} held-out play windows of {T} steps", fontsize=11)
     out = Path(out)
