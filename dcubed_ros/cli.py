@@ -135,6 +135,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=cmd_goals)
 
+    p = sub.add_parser("train", help="train the skill VAE or the latent diffusion model",
+                       description="Train the skill VAE or the LDM on the play dataset (progress bar, loss curve PNG, "
+                                   "resumable checkpoints).")
+    from .skills.train import add_arguments, run_args
+
+    add_arguments(p)
+    p.set_defaults(func=run_args)
+
     p = sub.add_parser("demo", help="the main job: plan, execute on the simulated hand, record",
                        description=cmd_demo.__doc__)
     p.add_argument("--task", default="folding")

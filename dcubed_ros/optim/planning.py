@@ -20,6 +20,7 @@ import numpy as np
 
 from .. import config
 from ..hand import joint_names
+from ..hand.rotations import matrix_to_axis_angle
 from ..sim.hand_rig import HandRig
 from ..sim.tasks import build_scene, get_task
 from .problem import Problem
@@ -80,10 +81,7 @@ def joint_trajectory(task: str, profile: str, actions: np.ndarray):
     def snapshot():
         row = []
         for h in range(rig.H):
-            rel = rig.base_R[0, h] @ R0[h].T
-            angle = np.arccos(np.clip((np.trace(rel) - 1) / 2, -1, 1))
-            axis = np.array([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
-            rotvec = axis / (2 * np.sin(angle)) * angle if angle > 1e-9 else np.zeros(3)
+            rotvec = matrix_to_axis_angle(rig.base_R[0, h] @ R0[h].T)
             row += list(rig.q[0, h]) + list(rig.base_t[0, h] - t0[h]) + list(rotvec)
         return row
 

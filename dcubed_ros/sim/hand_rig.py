@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..hand import LOWER, UPPER, NUM_JOINTS
+from ..hand.rotations import axis_angle_to_matrix, euler_to_matrix  # noqa: F401  (re-exported)
 from ..hand.collision import PRIMITIVE_KIND, PRIMITIVE_SIZE, primitive_poses
 
 JOINT_ACTIONS = NUM_JOINTS
@@ -30,24 +31,6 @@ class HandPlacement:
     position: tuple = (0.5, 0.3, 0.5)
     rotation: np.ndarray | None = None  # 3x3; identity when None
     joints: np.ndarray | None = None  # (16,); zeros (open hand) when None
-
-
-def axis_angle_to_matrix(aa: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula, batched: (..., 3) -> (..., 3, 3)."""
-    aa = np.asarray(aa, dtype=np.float64)
-    theta = np.linalg.norm(aa, axis=-1, keepdims=True)
-    axis = np.where(theta > 1e-12, aa / np.maximum(theta, 1e-12), 0.0)
-    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
-    zero = np.zeros_like(x)
-    K = np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], -2)
-    th = theta[..., None]
-    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * (K @ K)
-
-
-def euler_to_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
-    """Static-axis x-y-z Euler angles (as transforms3d's default 'sxyz') to a rotation matrix."""
-    return (axis_angle_to_matrix(np.array([0, 0, rz])) @ axis_angle_to_matrix(np.array([0, ry, 0]))
-            @ axis_angle_to_matrix(np.array([rx, 0, 0])))
 
 
 class HandRig:

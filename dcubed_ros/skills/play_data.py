@@ -32,6 +32,7 @@ import numpy as np
 
 from ..config import profile as sim_profile
 from ..hand import LOWER, NUM_JOINTS, UPPER
+from ..hand.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 
 ACTION_DIM = NUM_JOINTS + 6
 FINGER_JOINTS = {"index": [0, 1, 2, 3], "middle": [4, 5, 6, 7], "ring": [8, 9, 10, 11], "thumb": [12, 13, 14, 15]}
@@ -197,26 +198,6 @@ def pinch_gap(finger: str) -> float:
     return float(np.linalg.norm(tips[("index", "middle", "ring").index(finger)] - tips[3]))
 
 
-# ---------------------------------------------------------------------------------------------- rotations
-def _rotvec_to_matrix(v: np.ndarray) -> np.ndarray:
-    th = np.linalg.norm(v, axis=-1, keepdims=True)
-    k = np.where(th > 1e-12, v / np.maximum(th, 1e-12), 0.0)
-    x, y, z = k[..., 0], k[..., 1], k[..., 2]
-    o = np.zeros_like(x)
-    K = np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1), np.stack([-y, x, o], -1)], -2)
-    th = th[..., None]
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
-
-
-def _matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
-    """Small-to-moderate rotations (< pi) only, which is all the per-step deltas need."""
-    c = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
-    th = np.arccos(c)
-    w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
-    s = np.where(th > 1e-9, th / np.maximum(2 * np.sin(th), 1e-12), 0.5)
-    return w * s[..., None]
-
-
 # ---------------------------------------------------------------------------------------------- generator
 def _min_jerk(tau: np.ndarray) -> np.ndarray:
     tau = np.clip(tau, 0.0, 1.0)
@@ -329,8 +310,8 @@ def generate_episode(rng, n_steps: int, joint_delta: float, base_translation: fl
     x = _plan(rng, n_steps + 1, np.zeros(6), _wrist_target_fn(box, turn), 0.5, min_dur=15, hold=(10, 60),
               overlap=0.2, scale=scale)
     trans = np.diff(x[:, :3], axis=0) / base_translation
-    R = _rotvec_to_matrix(x[:, 3:])
-    rot = _matrix_to_rotvec(R[1:] @ np.swapaxes(R[:-1], -1, -2)) / base_rotation   # world-frame step rotation
+    R = axis_angle_to_matrix(x[:, 3:])
+    rot = matrix_to_axis_angle(R[1:] @ np.swapaxes(R[:-1], -1, -2)) / base_rotation   # world-frame step rotation
     actions = np.concatenate([joint_actions, trans, rot], axis=1)
     return np.clip(actions, -1.0, 1.0).astype(np.float32), q[0]
 
