@@ -190,7 +190,7 @@ class LogReader:
                                                     "messages before that point") from None
                 if self.problem is None or self.problem.startswith("truncated MCAP log: it ends"):
                     self.problem = msg
-                log.warning("%s: %s; kept the records before it", self.path, msg)
+                log.info("%s: %s; kept the records before it", self.path, msg)
 
     def _scan(self):
         if self._scanned is None:
