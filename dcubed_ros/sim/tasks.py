@@ -169,12 +169,13 @@ def flip_scene(floor: float, n: int) -> Scene:
 
 
 def _flip_demos(spec: TaskSpec):
+    # the fingers lift the disc's far edge slowly enough that it turns over rather than flies off
     return [
-        lambda: spec.script().add(5, {}).add(60, {"mcp": 1.0, "pip": 1.0}).build(),
-        lambda: spec.script().add(5, {}).add(60, {"mcp": 1.0, "pip": 1.0}).add(40, {"mcp": -1.0}).build(),
-        lambda: spec.script().add(5, {}).add(70, {"index": 1.0, "middle": 1.0}).build(),
-        lambda: spec.script().add(5, {}).add(45, {"mcp": 1.0}).add(40, {"thumb": 1.0}).build(),
-        lambda: spec.script().add(5, {}).add(80, {"mcp": 0.8, "pip": 0.8, "dip": 0.8}).add(30, {"side": 1.0}).build(),
+        lambda: spec.script().add(5, {}).add(100, {"mcp": 0.4, "pip": 0.3}).build(),
+        lambda: spec.script().add(5, {}).add(100, {"mcp": 0.5, "pip": 0.5}).add(40, {"mcp": -0.5}).build(),
+        lambda: spec.script().add(5, {}).add(110, {"index": 0.4, "middle": 0.4}).build(),
+        lambda: spec.script().add(5, {}).add(80, {"mcp": 0.5}).add(60, {"thumb": 0.6}).build(),
+        lambda: spec.script().add(5, {}).add(100, {"mcp": 0.35, "pip": 0.35, "dip": 0.35}).add(40, {"side": 0.6}).build(),
     ]
 
 
