@@ -24,7 +24,7 @@ recorder:
     chunk_size: 524288            # bytes (uncompressed) per MCAP chunk
     compression: zstd             # zstd, lz4 or none
     discovery_period_s: 0.5       # look for the types/publishers of topics not yet subscribed this often
-    depth: 100                    # queue depth of the subscriptions
+    depth: 1000                   # queue depth of the subscriptions (KEEP_LAST; 10 s of 100 Hz joint states)
     task: ""                      # run metadata (the dcubed_run metadata record of each file)
     goal: ""
     method: ""

@@ -55,7 +55,8 @@ class Graph:
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pubs = {"traj": node.create_publisher(JointTrajectory, self.topics["traj"], latched),
                      "progress": node.create_publisher(OptimisationProgress, self.topics["progress"], 10),
-                     "js": node.create_publisher(JointState, self.topics["js"], 100),
+                     # deep history: a reliable writer re-sends what the recorder missed before it matched
+                     "js": node.create_publisher(JointState, self.topics["js"], 1000),
                      "cmd": node.create_publisher(JointState, self.topics["cmd"], QoSProfile(
                          depth=10, reliability=ReliabilityPolicy.BEST_EFFORT if cmd_best_effort
                          else ReliabilityPolicy.RELIABLE))}
