@@ -314,3 +314,24 @@ def _empty_log(tmp_path):
     with LogWriter(path) as w:
         w.add_channel("/leap_hand/joint_states", JS)
     return path
+
+
+def test_tracking_plot_of_a_rotated_run_folder(tmp_path):
+    from dcubed_ros.logs.replay_sim import plot_joint_tracking, recorded_joint_states, recorded_trajectory
+
+    names = ["a", "b", "c"]
+    w = RunWriter(tmp_path / "run", run_metadata={"task": "flip"}, max_bytes=2500, chunk_size=800)
+    w.add_topic("/dcubed/trajectory", JT)
+    w.add_topic("/leap_hand/joint_states", JS)
+    w.write("/dcubed/trajectory", encoder(JT)(trajectory(names, n=5)), 99 * 10**9)  # stamp 0: starts on receipt
+    for i in range(120):
+        w.write("/leap_hand/joint_states", encoder(JS)(joint_state(i, names) | {"header": {
+            "stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""}}), 99 * 10**9 + i * 5 * 10**7)
+    w.close()
+    assert len(w.paths) >= 3
+    jn, t, q = recorded_trajectory(tmp_path / "run")
+    assert jn == names and np.allclose(t, [0.5, 1.5, 2.5, 3.5, 4.5]) and q.shape == (5, 3)
+    _, times, positions = recorded_joint_states(tmp_path / "run")
+    assert len(times) == 120 and times[1] - times[0] == 5 * 10**7  # log times where stamps are zero
+    summary = plot_joint_tracking(tmp_path / "run", tmp_path / "t.png")
+    assert summary["measured_messages"] == 120 and (tmp_path / "t.png").stat().st_size > 10_000

@@ -2,6 +2,8 @@
 plot of commanded vs measured joint angles (no ROS needed: messages are decoded by mcap_ros2 from the
 schemas in the file).
 
+``log_path`` is one ``.mcap`` file or a run folder of rotated ``<stem>_<n>.mcap`` files (read in order).
+
 Time base: the commanded trajectory starts at its ``header.stamp`` where that is set (the driver waits
 for it), otherwise at the log time of the trajectory message (the driver starts on receipt); each point
 is due ``time_from_start`` later. Joint states are placed at their ``header.stamp`` (the driver stamps
@@ -13,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .reader import LogError, LogReader, stamp_ns
+from .reader import LogError, LogReader, log_files, stamp_ns
 
 TRAJECTORY_TOPIC = "/dcubed/trajectory"
 JOINT_STATES_TOPIC = "/leap_hand/joint_states"
@@ -24,9 +26,21 @@ def _duration_s(d) -> float:
     return int(d.sec) + int(d.nanosec) * 1e-9
 
 
+def _readers(log_path, salvage):
+    files = log_files(log_path)
+    if not files:
+        raise LogError(log_path, "no .mcap file in this folder")
+    return [LogReader(f, salvage=salvage) for f in files]
+
+
+def _decoded(log_path, topic, salvage):
+    for reader in _readers(log_path, salvage):
+        yield from reader.decoded([topic])
+
+
 def _trajectory_messages(log_path, topic, salvage):
-    reader = LogReader(log_path, salvage=salvage)
-    return reader, [(m, msg) for m, msg in reader.decoded([topic])]
+    readers = _readers(log_path, salvage)
+    return readers[0], [(m, msg) for r in readers for m, msg in r.decoded([topic])]
 
 
 def recorded_trajectory(log_path, topic: str = TRAJECTORY_TOPIC, index: int = -1, salvage: bool = False):
@@ -40,8 +54,8 @@ def recorded_trajectory(log_path, topic: str = TRAJECTORY_TOPIC, index: int = -1
 def _trajectory(log_path, topic, index, salvage):
     reader, found = _trajectory_messages(log_path, topic, salvage)
     if not found:
-        raise LogError(reader.path, f"no {topic} message in this log (topics: "
-                                    f"{', '.join(reader.topics()) or 'none'})")
+        raise LogError(log_path, f"no {topic} message in this log (topics: "
+                                 f"{', '.join(reader.topics()) or 'none'})")
     try:
         m, msg = found[index]
     except IndexError:
@@ -61,10 +75,9 @@ def recorded_joint_states(log_path, topic: str = JOINT_STATES_TOPIC, joint_names
     """Joint states of the log: ``(joint_names, times_ns, positions)``; times (M,) int64 ns (stamps, or log
     times where a stamp is zero), positions (M, J) in ``joint_names`` order (default: the first message's),
     NaN where a message lacks a joint. Sorted by time."""
-    reader = LogReader(log_path, salvage=salvage)
     times, rows = [], []
     names = list(joint_names) if joint_names is not None else None
-    for m, msg in reader.decoded([topic]):
+    for m, msg in _decoded(log_path, topic, salvage):
         msg_names = [str(n) for n in msg.name]
         if names is None:
             names = msg_names
@@ -127,7 +140,7 @@ def plot_joint_tracking(log_path, out_png, trajectory_topic: str = TRAJECTORY_TO
         ax.set_xlabel("s from trajectory start", fontsize=7)
     for ax in axes[:, 0]:
         ax.set_ylabel("rad", fontsize=7)
-    meta = LogReader(log_path, salvage=salvage).metadata().get("dcubed_run", {})
+    meta = _readers(log_path, salvage)[0].metadata().get("dcubed_run", {})
     what = " ".join(f"{k}={meta[k]}" for k in ("task", "goal", "method") if meta.get(k))
     fig.suptitle(f"{log_path.name}: commanded vs measured joint angles" + (f" ({what})" if what else ""),
                  fontsize=10)
