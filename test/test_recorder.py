@@ -251,9 +251,27 @@ def test_sigint_leaves_a_complete_log_that_two_independent_readers_decode(graph)
 
 
 def test_sigkill_leaves_a_log_readable_up_to_its_last_chunk(graph):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
     g = graph(cmd_best_effort=False)
+    # A latched topic with no publisher yet: subscribed transient local (reliable) at start...
+    late = g.topics["traj"] + "_late"
+    g.params["topics"].append(late)
+    g.params["types"].append(JS)
+    g.params["latched_topics"].append(late)
+    g.pubs["traj"].destroy()
+    del g.pubs["traj"]
     g.start()
     g.wait_subscribed()
+    # ...then its publisher turns out volatile and best effort: the recorder subscribes again to match.
+    g.pubs["late"] = g.node.create_publisher(JointState, late, QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    g.topics["late"] = late
+    g.wait_subscribed()
+    g.pubs["late"].publish(joint_state(900))
+    g.wait(lambda: g.on_disk("late") == 1, what="the late best-effort topic")
+    assert "subscribing again to match" in g.output()
     sent = [joint_state(i) for i in range(30)]
     for msg in sent:
         g.pubs["js"].publish(msg)
@@ -285,7 +303,7 @@ def test_sigkill_leaves_a_log_readable_up_to_its_last_chunk(graph):
                 count += isinstance(record, Message)
         except (McapError, ValueError, EOFError):
             pass
-    assert count == len(got)
+    assert count == len(list(reader.messages())) == len(got) + 1
 
 
 def test_rotation_by_size_gives_several_files_each_readable(graph):

@@ -59,6 +59,14 @@ def merged(profiles: list[dict], default: dict | None = None) -> dict:
                    depth if durable else max(depth, 10))
 
 
+def incompatible(subscription: dict, offered: list[dict]) -> bool:
+    """Whether a subscription with this profile misses some of the offering publishers (a reliable one
+    does not match a best-effort publisher, a transient-local one does not match a volatile publisher)."""
+    return any((subscription["reliability"] == "reliable" and p["reliability"] == "best_effort")
+               or (subscription["durability"] == "transient_local" and p["durability"] == "volatile")
+               for p in offered)
+
+
 def to_rclpy(p: dict):
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 

@@ -60,10 +60,16 @@ def make_node(overrides=None, context=None):
             self.p = p
             topics = [str(t) for t in (p["topics"] or []) if str(t)]
             types = [str(t) for t in (p["types"] or [])]
-            if types and len(types) != len(topics):
-                raise ValueError(f"parameter 'types' has {len(types)} entries for {len(topics)} topics "
-                                 "(one per topic, '' = found on the graph)")
-            self.wanted = {t: (normalize_type(ty) if ty else "") for t, ty in zip(topics, types or [""] * len(topics))}
+            d = _defaults()
+            if len(types) != len(topics):
+                if types != [str(t) for t in d["types"]]:
+                    raise ValueError(f"parameter 'types' has {len(types)} entries for {len(topics)} topics "
+                                     "(one per topic, '' = found on the graph)")
+                types = [""] * len(topics)  # topics overridden, types left at their defaults
+            # The default topics' types are known even when not given (subscribed before any publisher).
+            known = dict(zip(d["topics"], d["types"]))
+            types = [ty or known.get(t, "") for t, ty in zip(topics, types)]
+            self.wanted = {t: (normalize_type(ty) if ty else "") for t, ty in zip(topics, types)}
             self.latched = set(p["latched_topics"] or [])
             if p["run_dir"]:
                 folder = Path(p["run_dir"])
@@ -76,7 +82,9 @@ def make_node(overrides=None, context=None):
                                     flush_interval_s=float(p["flush_interval_s"]), chunk_size=int(p["chunk_size"]),
                                     compression=str(p["compression"]))
             self.subs = {}
+            self.guessed = {}
             self.counts = {}
+            self._files_logged = 1
             self.lock = threading.Lock()
             self.get_logger().info(f"recording {', '.join(topics) or 'nothing'} to {self.writer.paths[0]}")
             self._discover()
@@ -85,6 +93,8 @@ def make_node(overrides=None, context=None):
 
         def _discover(self):
             """Subscribe to each wanted topic as soon as its type is known (parameter, or the graph)."""
+            for topic in [t for t in self.guessed if self.subs.get(t) is not None]:
+                self._check_guess(topic)
             pending = [t for t in self.wanted if t not in self.subs]
             if not pending:
                 return
@@ -104,7 +114,25 @@ def make_node(overrides=None, context=None):
                 chosen = qos_mod.merged(offered, default)
                 if offered:
                     chosen["depth"] = max(chosen["depth"], int(self.p["depth"]))
+                else:
+                    self.guessed[topic] = (msg_type, chosen)  # no publisher yet: checked when one comes
                 self._subscribe(topic, msg_type, chosen, offered or [default])
+
+        def _check_guess(self, topic):
+            """A topic subscribed before it had publishers: once they come, subscribe again if the QoS
+            guessed does not match theirs (best effort publisher, or a volatile one on a latched topic)."""
+            offered = [qos_mod.from_rclpy(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)]
+            if not offered:
+                return
+            msg_type, guess = self.guessed.pop(topic)
+            if not qos_mod.incompatible(guess, offered):
+                return
+            fits = qos_mod.merged(offered, guess)
+            fits["depth"] = max(fits["depth"], int(self.p["depth"]))
+            self.destroy_subscription(self.subs.pop(topic))
+            self.get_logger().info(f"{topic}: its publishers offer {fits['reliability']}, {fits['durability']}; "
+                                   "subscribing again to match")
+            self._subscribe(topic, msg_type, fits, offered)
 
         def _subscribe(self, topic, msg_type, chosen, offered):
             try:
@@ -134,9 +162,9 @@ def make_node(overrides=None, context=None):
 
         def _tick(self):
             with self.lock:
-                before = len(self.writer.paths)
                 self.writer.tick()
-            if len(self.writer.paths) != before:
+            if len(self.writer.paths) != self._files_logged:
+                self._files_logged = len(self.writer.paths)
                 self.get_logger().info(f"now recording to {self.writer.paths[-1]}")
 
         def close(self):
