@@ -81,7 +81,8 @@ def run_demo(task="folding", goal_index=0, profile="quick", budget=0, samples=0,
     run_dir = Path(out) / time.strftime(f"demo-%Y%m%d-%H%M%S-{task}-{goal_index}")
     graph = Graph(run_dir)
     log(f"run folder: {run_dir}")
-    graph.start("recorder", ["--ros-args", "-p", f"output_dir:={run_dir}"])
+    graph.start("recorder", ["--ros-args", "-p", f"run_dir:={run_dir / 'log'}", "-p", f"task:={task}",
+                             "-p", f"goal:='{goal_index}'", "-p", "method:=dcubed"])
     graph.start("leap_driver", ["--port", "sim:", "--ros-args", "-p", "execute_topic_trajectories:=false"])
     graph.start("planner", ["--task", task, "--goal-index", str(goal_index), "--profile", profile,
                             "--budget", str(budget), "--samples", str(samples), "--output-dir", str(run_dir),
