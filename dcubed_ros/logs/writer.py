@@ -175,8 +175,9 @@ class RunWriter:
     """A run folder of MCAP files rotated by size and/or duration.
 
     ``topics`` registered with ``add_topic`` go into every file. ``write`` starts the next file first when
-    the current one has reached ``max_bytes`` (0 = no limit) or spans ``max_duration_s`` of log time
-    (0 = no limit). ``tick()`` (call it periodically) flushes the chunk in progress every
+    the current one has reached ``max_bytes`` (0 = no limit; counted as the bytes on disk plus the
+    uncompressed chunk in progress; the summary written at close, which repeats the schemas, comes on
+    top) or spans ``max_duration_s`` of log time (0 = no limit). ``tick()`` (call it periodically) flushes the chunk in progress every
     ``flush_interval_s`` (0 = only when chunks fill)."""
 
     def __init__(self, folder, stem: str = "log", run_metadata: dict | None = None, max_bytes: int = 0,

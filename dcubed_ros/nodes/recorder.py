@@ -19,7 +19,8 @@ DESCRIPTION = (
     "SIGINT/SIGTERM finish the file; a crash leaves it readable up to its last chunk. "
     "Parameters: config/recorder.yaml (pass with --ros-args --params-file)."
 )
-NUMERIC = ("max_bytes", "max_duration_s", "flush_interval_s", "chunk_size", "discovery_period_s", "depth")
+NUMERIC = ("max_bytes", "max_duration_s", "flush_interval_s", "chunk_size", "discovery_period_s", "depth",
+           "goal")  # (the goal index may come as a number: -p goal:=3)
 
 
 def build_parser() -> argparse.ArgumentParser:
