@@ -108,6 +108,43 @@ def cmd_demo(args) -> int:
     return 0 if ok else 1
 
 
+def cmd_replay(args) -> int:
+    """Replay a recorded run in the simulator: the log's trajectory is rolled out in its task and rendered
+    beside a plot of commanded vs measured joint angles."""
+    import cv2
+
+    from .logs.reader import LogError, open_log
+    from .logs.replay_sim import plot_joint_tracking, recorded_trajectory
+    from .optim.planning import actions_from_trajectory
+    from .sim.render import write_video
+    from .sim.tasks import make_simulator
+
+    try:
+        names, _, positions = recorded_trajectory(args.log)
+        meta = open_log(args.log).metadata().get("dcubed_run", {})
+    except (LogError, OSError) as e:
+        print(f"dcubed replay: {e}", file=sys.stderr)
+        return 2
+    task = args.task or meta.get("task") or "folding"
+    out = Path(args.render)
+    plot = plot_joint_tracking(args.log, out.with_suffix(".tracking.png"))
+    actions = actions_from_trajectory(task, args.profile, names, positions)
+    panel = cv2.imread(str(out.with_suffix(".tracking.png")))
+    sim = make_simulator(task, args.profile, n_envs=1, arch=args.arch)
+    frames = []
+
+    def frame(i, s):
+        if i % args.every == 0 or i == len(actions) - 1:
+            img = s.render(views=("front", "top"), title=f"replay of {Path(args.log).name}: {task} step {i + 1}")
+            side = cv2.resize(panel, (int(panel.shape[1] * img.shape[0] / panel.shape[0]), img.shape[0]))
+            frames.append(np.concatenate([img, side], axis=1))
+
+    sim.rollout(actions[None], callback=frame)
+    write_video(frames, out, fps=args.fps)
+    print(f"wrote {out} ({len(frames)} frames, task {task}) and {plot.get('path', out.with_suffix('.tracking.png'))}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dcubed", description=(
         "D-Cubed for a LEAP hand: latent-diffusion trajectory optimisation of dexterous deformable manipulation "
@@ -152,6 +189,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs", help="parent folder of the run folder (default: runs)")
     _add_common(p)
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("replay", help="replay a recorded MCAP run in the simulator and render it",
+                       description=cmd_replay.__doc__ + " (To republish a log on ROS topics: the `replay` node.)")
+    p.add_argument("log", help="an MCAP file (or a run folder of rotated files) written by the recorder")
+    p.add_argument("--render", required=True, help="output video (.mp4 or .gif); the plot goes beside it")
+    p.add_argument("--task", help="task to simulate (default: the log's run metadata)")
+    p.add_argument("--every", type=int, default=3)
+    p.add_argument("--fps", type=int, default=15)
+    _add_common(p)
+    p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("sheet", help="draw the contact sheet of the shipped goals", description=cmd_sheet.__doc__)
     p.add_argument("--out", help="image path (default: docs/tasks_<profile>.png)")

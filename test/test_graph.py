@@ -53,3 +53,14 @@ def test_main_job_plans_executes_and_records(tmp_path, monkeypatch):
             if conn.topic == "/dcubed/trajectory":
                 assert list(m.joint_names) == plan["joint_names"] and len(m.points) == len(plan["positions"])
     assert counts["/leap_hand/joint_states"] == len(msgs["/leap_hand/joint_states"]) > 50
+
+    # the recorded run replays in the simulator, rendered beside the tracking plot
+    from dcubed_ros import cli
+
+    out = tmp_path / "replay.mp4"
+    assert cli.main(["replay", log, "--render", str(out), "--arch", "cpu", "--every", "30"]) == 0
+    assert out.stat().st_size > 10_000 and out.with_suffix(".tracking.png").is_file()
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(Path(log).read_bytes()[:200])
+    assert cli.main(["replay", str(broken), "--render", str(tmp_path / "x.mp4"), "--arch", "cpu"]) == 2
+    assert not (tmp_path / "x.mp4").exists()

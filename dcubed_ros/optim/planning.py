@@ -92,6 +92,33 @@ def joint_trajectory(task: str, profile: str, actions: np.ndarray):
     return names, np.array(rows)
 
 
+def actions_from_trajectory(task: str, profile: str, names, positions) -> np.ndarray:
+    """The inverse of `joint_trajectory`: per-step actions (T, A) that drive the task's hands through
+    recorded absolute positions (T + 1, J) (e.g. a trajectory read back from a log)."""
+    from ..hand.rotations import axis_angle_to_matrix
+
+    spec = get_task(task)
+    act = config.profile(profile)["action"]
+    expected, _ = joint_trajectory(task, profile, np.zeros((0, spec.n_hands * (16 if spec.fixed_base else 22))))
+    col = {n: i for i, n in enumerate(names)}
+    missing = [n for n in expected if n not in col and not (spec.fixed_base and "base_" in n)]
+    if missing:
+        raise ValueError(f"the trajectory lacks joints of task {task!r}: {', '.join(missing[:4])}...")
+    pos = np.asarray(positions, dtype=np.float64)
+    per_hand = []
+    for h in range(spec.n_hands):
+        hand = expected[h * 22:(h + 1) * 22]
+        q = pos[:, [col[n] for n in hand[:16]]]
+        parts = [np.diff(q, axis=0) / act["joint_delta_rad"]]
+        if not spec.fixed_base:
+            t = pos[:, [col[n] for n in hand[16:19]]]
+            R = axis_angle_to_matrix(pos[:, [col[n] for n in hand[19:22]]])
+            step_rot = matrix_to_axis_angle(R[1:] @ np.swapaxes(R[:-1], -1, -2))
+            parts += [np.diff(t, axis=0) / act["base_translation"], step_rot / act["base_rotation_rad"]]
+        per_hand.append(np.concatenate(parts, axis=1))
+    return np.clip(np.concatenate(per_hand, axis=1), -1.0, 1.0)
+
+
 def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) -> Plan:
     """Run the optimisation of `req`. `progress(record)` after every step; `should_stop()` cancels."""
     from ..skills.pretrained import load_skills
