@@ -44,7 +44,9 @@ def main():
         cfg = config.profile(profile)["sim"]
         n = int(cfg["particles"])
         steps = args.steps or (6 if profile == "quick" else 2)
-        warmup = 12  # the fold scene's fingers reach the dough from the first steps; skip compile + settling
+        # the fold scene's dough lies on the hand from the start, so contact is immediate: the warm-up only
+        # has to cover Taichi's compilation
+        warmup = 6 if profile == "quick" else 2
         scene = fold_disc_scene(n)
         per_step = {}
         for B in batches:

@@ -85,8 +85,8 @@ def run_demo(task="folding", goal_index=0, profile="quick", budget=0, samples=0,
                              "-p", f"goal:='{goal_index}'", "-p", "method:=dcubed"])
     graph.start("leap_driver", ["--port", "sim:", "--ros-args", "-p", "execute_topic_trajectories:=false"])
     graph.start("planner", ["--task", task, "--goal-index", str(goal_index), "--profile", profile,
-                            "--budget", str(budget), "--samples", str(samples), "--output-dir", str(run_dir),
-                            "--ros-args", "-p", f"arch:={arch}"])
+                            "--budget", str(budget), "--samples", str(samples), "--output-dir", str(run_dir)]
+                + (["--ros-args", "-p", f"arch:={arch}"] if arch else []))  # rcl refuses an empty "arch:="
     rclpy.init()
     node = rclpy.create_node("dcubed_demo")
     executor = SingleThreadedExecutor()

@@ -2,7 +2,6 @@
 planner relies on (valid actions, monotone best cost, exact budget accounting, cancellation)."""
 import numpy as np
 import pytest
-import torch
 
 from dcubed_ros.optim.dcubed import DCubed, DCubedConfig, strided_schedule
 from dcubed_ros.optim.problem import Problem

@@ -5,9 +5,7 @@ A thin shell over ``dcubed_ros.bus``: parameters -> ``HandConfig``, messages -> 
 """
 import argparse
 import logging
-import signal
 import sys
-import threading
 
 DESCRIPTION = (
     "Drive a LEAP hand: execute trajectory_msgs/JointTrajectory from /dcubed/trajectory (and the "
@@ -301,36 +299,23 @@ def main(argv=None) -> int:
     args, rest = build_parser().parse_known_args(argv)
     import rclpy
     from rclpy.executors import MultiThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
 
     from dcubed_ros.bus.errors import BusError
+    from dcubed_ros.nodes import lifecycle
 
     overrides = {}
     if args.port:
         overrides["port"] = args.port
     if args.baudrate:
         overrides["baudrate"] = args.baudrate
-    # Our own signal handling: stop the control loop (hand holding) before the ROS context goes.
-    rclpy.init(args=["leap_driver"] + rest, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = lifecycle.init("leap_driver", rest)  # the control loop stops (the hand holds) before ROS goes
     try:
         node = make_node(overrides)
     except BusError as e:
         print(f"leap_driver: {e}", file=sys.stderr)
         rclpy.try_shutdown()
         return 1
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
-    try:
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    finally:
-        node.shutdown()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    lifecycle.spin(node, stop, MultiThreadedExecutor(num_threads=4), finish=node.shutdown)
     return 0
 
 

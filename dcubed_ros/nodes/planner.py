@@ -7,7 +7,6 @@ driver started later still receives it) and to the action result, and the run's 
 """
 import argparse
 import queue
-import signal
 import sys
 import threading
 import time
@@ -195,35 +194,27 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     # parse_known_args: ROS arguments (--ros-args ...) are not ours to reject.
     args, rest = build_parser().parse_known_args(argv)
-    import rclpy
     from rclpy.executors import MultiThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
+
+    from dcubed_ros.nodes import lifecycle
 
     overrides = {k: v for k, v in {"task": args.task, "goal_index": args.goal_index, "method": args.method,
                                    "profile": args.profile, "budget": args.budget, "samples": args.samples,
                                    "output_dir": args.output_dir}.items() if v is not None}
     if args.no_plan_on_start:
         overrides["plan_on_start"] = False
-    rclpy.init(args=["planner"] + rest, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = lifecycle.init("planner", rest)  # a running optimisation is cancelled before ROS goes
     node = make_node(overrides)
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
     published_at = None
-    try:
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-            if args.exit_after_plan and node.published.is_set():
-                published_at = published_at or time.monotonic()
-                if time.monotonic() - published_at > float(node.p["linger_s"]):
-                    break
-    finally:
-        node.shutdown()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+
+    def done():  # --exit-after-plan: leave once the plan has been up (latched) for linger_s
+        nonlocal published_at
+        if not (args.exit_after_plan and node.published.is_set()):
+            return False
+        published_at = published_at or time.monotonic()
+        return time.monotonic() - published_at > float(node.p["linger_s"])
+
+    lifecycle.spin(node, stop, MultiThreadedExecutor(num_threads=4), finish=node.shutdown, until=done)
     return 0
 
 

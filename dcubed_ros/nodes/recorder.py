@@ -6,10 +6,8 @@ topic's publishers (transient local where they all offer it, so a recorder start
 still gets the latched /dcubed/trajectory; best effort if any publisher is best effort).
 """
 import argparse
-import signal
 import sys
 import threading
-import time
 
 DESCRIPTION = (
     "Record ROS 2 topics (by default the planner's /dcubed/trajectory and /dcubed/progress and the "
@@ -187,7 +185,8 @@ def main(argv=None) -> int:
     rest += argv[cut:]
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
+
+    from dcubed_ros.nodes import lifecycle
 
     overrides = {}
     if args.output_dir:
@@ -197,31 +196,15 @@ def main(argv=None) -> int:
     if args.topics:
         overrides["topics"] = [t.split("=", 1)[0] for t in args.topics]
         overrides["types"] = [t.split("=", 1)[1] if "=" in t else "" for t in args.topics]
-    # Our own signal handling: finish the file before the ROS context goes.
-    rclpy.init(args=["recorder"] + rest, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = lifecycle.init("recorder", rest)  # the file is finished before the ROS context goes
     try:
         node = make_node(overrides)
     except (ValueError, OSError) as e:
         print(f"recorder: {e}", file=sys.stderr)
         rclpy.try_shutdown()
         return 1
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    finally:
-        # Messages already delivered to the subscriptions are taken before closing.
-        deadline = time.monotonic() + 0.2
-        while rclpy.ok() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.02)
-        node.close()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    # messages already delivered to the subscriptions are taken (drain) before the file is closed
+    lifecycle.spin(node, stop, SingleThreadedExecutor(), finish=node.close, drain_s=0.2)
     return 0
 
 

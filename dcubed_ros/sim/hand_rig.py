@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..hand import LOWER, UPPER, NUM_JOINTS
-from ..hand.rotations import axis_angle_to_matrix, euler_to_matrix  # noqa: F401  (re-exported)
+from ..hand.rotations import axis_angle_to_matrix
 from ..hand.collision import PRIMITIVE_KIND, PRIMITIVE_SIZE, primitive_poses
 
 JOINT_ACTIONS = NUM_JOINTS

@@ -20,7 +20,7 @@ import taichi as ti
 
 from .svd3 import svd3
 
-from ..hand.collision import BOX, CAPSULE  # noqa: F401  (primitive kinds shared with the hand model)
+from ..hand.collision import CAPSULE  # the primitive kinds are the hand model's
 
 
 @ti.data_oriented
