@@ -28,6 +28,26 @@ quick:
     dcubed:
       samples: 8               # B candidates per reverse step
       reverse_steps: 10        # strided schedule over the LDM's 200 steps: 10 x (8 + 1) = 90 rollouts
+    # baselines get D-Cubed's budget (rollouts); each spends it in whole batches of `samples`
+    mppi:
+      samples: 30              # the paper's MPPI: 30 samples, a 15-step window receding over the 150 steps
+      horizon: 15
+      noise_sigma: 0.5
+      temperature: 0.1         # relative to the batch's cost spread
+      budget: 90               # 3 iterations
+    skill_mppi:
+      samples: 30              # over skill latents: horizon 15 skills = the whole task
+      horizon: 15
+      noise_sigma: 1.0         # normalised latent units
+      temperature: 0.1
+      budget: 90
+    diffusion_es:
+      samples: 10              # population; 1 initial + 8 generations
+      init_steps: 20
+      max_truncation: 10       # of the LDM's 200 steps (the original's 5 of 100), down to 1
+      min_truncation: 1
+      temperature: 0.1
+      budget: 90
   sim:
     n_grid: 48                 # fingers (radius 0.022 at hand scale 2) stay ~2 cells thick
     bound: 3                   # wall thickness in grid cells (slip walls, sticky floor); floor at 3/48
@@ -40,6 +60,25 @@ paper:
     dcubed:
       samples: 16
       reverse_steps: 50        # 50 x 17 = 850 rollouts (the full 200 steps: reverse_steps: 200)
+    mppi:
+      samples: 30
+      horizon: 15
+      noise_sigma: 0.5
+      temperature: 0.1
+      budget: 840              # 28 iterations (D-Cubed's 850, in whole batches)
+    skill_mppi:
+      samples: 30
+      horizon: 15
+      noise_sigma: 1.0
+      temperature: 0.1
+      budget: 840
+    diffusion_es:
+      samples: 17              # 1 initial + 49 generations = 850 rollouts
+      init_steps: 200
+      max_truncation: 10
+      min_truncation: 1
+      temperature: 0.1
+      budget: 850
   sim:
     n_grid: 64
     bound: 3                   # as DexDeform: floor at 3/64

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ..hand import NUM_JOINTS
+from .latents import latents_to_actions
 
 
 @dataclass
@@ -96,11 +96,7 @@ class DCubed:
 
     def actions(self, z: torch.Tensor) -> np.ndarray:
         """Latents (B, hands, 15, Z) -> actions (B, T, hands * A) for the problem's action contract."""
-        a = self.skills.decode(self._flat(z))  # (B * hands, T, 22)
-        if self.fixed_base:
-            a = a[..., :NUM_JOINTS]
-        a = a.reshape(z.shape[0], self.n_hands, a.shape[1], a.shape[2]).permute(0, 2, 1, 3)
-        return a.reshape(z.shape[0], a.shape[1], -1).cpu().numpy().astype(np.float64)
+        return latents_to_actions(self.skills, z, self.fixed_base)
 
     @torch.no_grad()
     def run(self, progress=None, should_stop=None) -> Result:

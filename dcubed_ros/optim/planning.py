@@ -25,7 +25,7 @@ from ..sim.hand_rig import HandRig
 from ..sim.tasks import build_scene, get_task
 from .problem import Problem
 
-METHODS = ("dcubed",)
+METHODS = ("dcubed", "mppi", "skill_mppi", "diffusion_es")
 BASE_NAMES = ("base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz")
 
 
@@ -122,20 +122,33 @@ def actions_from_trajectory(task: str, profile: str, names, positions) -> np.nda
 def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) -> Plan:
     """Run the optimisation of `req`. `progress(record)` after every step; `should_stop()` cancels."""
     from ..skills.pretrained import load_skills
+    from .baselines import BASELINES
     from .dcubed import DCubed, DCubedConfig
 
     settings = optimiser_settings(req.method, req.profile)
-    samples = int(req.samples or settings.get("samples", 8))
-    steps = int(settings.get("reverse_steps", 10))
-    if req.budget:
-        steps = max(1, int(req.budget) // (samples + 1))  # each reverse step costs B + 1 rollouts
-    skills = skills or load_skills(req.profile)
+    if req.method == "dcubed":
+        samples = int(req.samples or settings.get("samples", 8))
+        steps = int(settings.get("reverse_steps", 10))
+        if req.budget:
+            steps = max(1, int(req.budget) // (samples + 1))  # each reverse step costs B + 1 rollouts
+    else:  # a baseline: its config's defaults, the profile's settings, then the request's
+        cfg_cls, opt_cls, needs_skills = BASELINES[req.method]
+        cfg = cfg_cls(**settings)
+        cfg.seed = req.seed
+        cfg.samples = int(req.samples or cfg.samples)
+        cfg.budget = int(req.budget or cfg.budget)
+        samples = cfg.samples
+    if req.method == "dcubed" or needs_skills:
+        skills = skills or load_skills(req.profile)
     start = time.perf_counter()
     problem = Problem(req.task, req.goal_index, req.profile, n_envs=samples, arch=req.arch)
     mean_problem = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch)
     try:
-        cfg = DCubedConfig(samples=samples, reverse_steps=steps, seed=req.seed)
-        result = DCubed(skills, problem, mean_problem, cfg).run(progress, should_stop)
+        if req.method == "dcubed":
+            cfg = DCubedConfig(samples=samples, reverse_steps=steps, seed=req.seed)
+            result = DCubed(skills, problem, mean_problem, cfg).run(progress, should_stop)
+        else:
+            result = opt_cls(problem, cfg, skills=skills).run(progress, should_stop)
         final = mean_problem.rollout(result.actions[None])[0]
         d0 = problem.d0
         dT = float(problem.metric(final))

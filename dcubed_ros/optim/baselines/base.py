@@ -1,0 +1,68 @@
+"""What every baseline shares: a hard simulator-rollout budget, the best-so-far trajectory, per-step records.
+
+A baseline spends its budget in whole batches of `problem.n_envs` rollouts (the simulator rolls out that
+many candidates at once); `Budget.evaluate` refuses a batch that would overrun, so the counted rollouts are
+at most the budget, and exactly the budget when it is a multiple of the batch size.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..dcubed import Result, StepRecord
+
+
+class BudgetExceeded(RuntimeError):
+    pass
+
+
+class Budget:
+    def __init__(self, problem, budget: int):
+        self.problem, self.budget = problem, int(budget)
+        self.batch = int(problem.n_envs)
+        if self.budget < self.batch:
+            raise ValueError(f"a budget of {self.budget} rollouts is less than one batch of {self.batch} candidates")
+        self.evaluations = 0
+        self.best_actions, self.best_cost = None, np.inf
+        self.history: list[StepRecord] = []
+        self.start = time.perf_counter()
+        self._d0 = getattr(problem, "d0_in_loop", None)
+
+    @property
+    def batches_left(self) -> int:
+        return (self.budget - self.evaluations) // self.batch
+
+    def evaluate(self, actions: np.ndarray) -> np.ndarray:
+        """Roll out a batch (n_envs, T, A); update the best so far; return the in-loop costs."""
+        if self.evaluations + len(actions) > self.budget:
+            raise BudgetExceeded(f"{self.evaluations} + {len(actions)} rollouts exceed the budget of {self.budget}")
+        actions = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
+        costs = np.asarray(self.problem.evaluate(actions), dtype=np.float64)
+        self.evaluations += len(actions)
+        i = int(np.argmin(costs))
+        if costs[i] < self.best_cost:
+            self.best_actions, self.best_cost = actions[i].copy(), float(costs[i])
+        return costs
+
+    def record(self, step: int, total: int, current_cost: float, batch_best: float, progress=None,
+               should_stop=None, diffusion_step: int = 0) -> bool:
+        """Log one iteration; returns True when the caller should stop (`should_stop()` said so)."""
+        improvement = max(0.0, 1.0 - self.best_cost / max(self._d0, 1e-12)) if self._d0 else 0.0
+        rec = StepRecord(step, diffusion_step, self.evaluations, self.best_cost, float(current_cost),
+                         float(batch_best), time.perf_counter() - self.start, total, improvement)
+        self.history.append(rec)
+        if progress is not None:
+            progress(rec)
+        return bool(should_stop is not None and should_stop())
+
+    def result(self, cancelled: bool = False) -> Result:
+        return Result(self.best_actions, self.best_cost, self.evaluations, self.history, cancelled)
+
+
+def softmin_weights(costs: np.ndarray, temperature: float) -> np.ndarray:
+    """exp(-(S - min S) / (temperature * (max S - min S))), normalised: the MPPI / path-integral weights,
+    with the temperature relative to the batch's cost spread so that it means the same on every task."""
+    spread = max(float(costs.max() - costs.min()), 1e-12)
+    w = np.exp(-(costs - costs.min()) / (temperature * spread))
+    return w / w.sum()

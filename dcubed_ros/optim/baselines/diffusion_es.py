@@ -1,0 +1,97 @@
+"""Diffusion-ES (Yang et al. 2024) with the skills' LDM: evolutionary search whose mutation is a truncated
+forward-then-reverse diffusion.
+
+    population z^1..P: full reverse diffusion from N(0, I) (strided to `init_steps` of the N trained steps)
+    roll out the decoded population                                             (P rollouts)
+    for generation g = 1..G  (G = budget // P - 1):
+        select: resample P members with replacement, p_j = softmin(S_j; temperature)
+        mutate: n_g = linspace(max_truncation, min_truncation, G)[g];
+                z <- q(z_{n_g - 1} | z_0 = z) (forward jump), then the last n_g reverse steps n_g-1 .. 0
+        roll out the mutated population                                         (P rollouts)
+    return the best trajectory found over all generations
+
+Returning the best so far rather than the last population's best follows the D-Cubed paper's appendix. The
+truncation 10 -> 1 of 200 steps is the original's 5 -> 1 of 100. Deviation: the original diffuses raw
+action trajectories; no raw-action diffusion model is trained here, so this runs over the same skill LDM
+as D-Cubed (one skill trajectory per hand), which can only help it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..dcubed import strided_schedule
+from ..latents import latents_to_actions
+from .base import Budget, softmin_weights
+
+
+@dataclass
+class DiffusionESConfig:
+    samples: int = 8  # population P (one batched rollout per generation)
+    init_steps: int = 20  # reverse steps of the initial full diffusion (strided)
+    max_truncation: int = 10  # diffusion steps renoised/denoised in the first generation ...
+    min_truncation: int = 1  # ... down to this in the last
+    temperature: float = 0.1  # selection softmin, relative to the population's cost spread
+    clip_x0: float | None = 3.0
+    budget: int = 90
+    seed: int = 0
+
+
+class DiffusionES:
+    def __init__(self, problem, cfg: DiffusionESConfig | None = None, skills=None):
+        if skills is None:
+            raise ValueError("Diffusion-ES needs the skills (LDM and VAE)")
+        self.problem, self.cfg, self.skills = problem, cfg or DiffusionESConfig(), skills
+        if problem.n_envs != self.cfg.samples:
+            raise ValueError(f"problem simulates {problem.n_envs} candidates, Diffusion-ES samples {self.cfg.samples}")
+        if problem.horizon != skills.horizon:
+            raise ValueError(f"task horizon {problem.horizon} != skill trajectory length {skills.horizon}")
+        self.n_hands, self.fixed_base = problem.spec.n_hands, problem.spec.fixed_base
+
+    def _shape(self):
+        return (self.cfg.samples * self.n_hands, self.skills.n_latents, self.skills.latent_dim)
+
+    def _denoise(self, z, steps, gen):
+        """Ancestral reverse steps over (P * hands, 15, Z): `steps` is [(tau, (c_x0, c_xt, var)), ...]."""
+        ldm = self.skills.ldm
+        for tau, (c_x0, c_xt, var) in steps:
+            x0 = ldm.predict_x0(z, tau, self.cfg.clip_x0)
+            z = c_x0 * x0 + c_xt * z
+            if var > 1e-12:
+                z = z + var ** 0.5 * torch.randn(z.shape, generator=gen, device=z.device)
+        return z
+
+    def _evaluate(self, budget, z):
+        z = z.reshape(self.cfg.samples, self.n_hands, *z.shape[1:])
+        return budget.evaluate(latents_to_actions(self.skills, z, self.fixed_base))
+
+    @torch.no_grad()
+    def run(self, progress=None, should_stop=None):
+        cfg, ldm = self.cfg, self.skills.ldm
+        gen = torch.Generator(device=self.skills.device).manual_seed(cfg.seed)
+        rng = np.random.default_rng(cfg.seed)
+        budget = Budget(self.problem, cfg.budget)
+        generations = budget.batches_left - 1
+        taus, coefs = strided_schedule(ldm.alphas_cumprod, cfg.init_steps)
+        z = self._denoise(torch.randn(self._shape(), generator=gen, device=self.skills.device),
+                          list(zip(taus, coefs)), gen)
+        costs = self._evaluate(budget, z)
+        total = generations + 1
+        if budget.record(1, total, float(np.mean(costs)), costs.min(), progress, should_stop, diffusion_step=taus[0]):
+            return budget.result(cancelled=total > 1)
+        full = strided_schedule(ldm.alphas_cumprod, ldm.n_steps)  # every trained step, descending
+        truncations = np.linspace(cfg.max_truncation, cfg.min_truncation, max(generations, 1)).astype(int)
+        for g in range(generations):
+            n = int(np.clip(truncations[g], 1, ldm.n_steps))
+            idx = rng.choice(cfg.samples, cfg.samples, p=softmin_weights(costs, cfg.temperature))
+            z = z.reshape(cfg.samples, self.n_hands, *z.shape[1:])[torch.as_tensor(idx)].reshape(self._shape())
+            noise = torch.randn(z.shape, generator=gen, device=z.device)
+            z = ldm.q_sample(z, n - 1, noise)
+            # the last n steps of the full schedule: n-1 .. 0, each the one-step posterior
+            z = self._denoise(z, list(zip(full[0][-n:], full[1][-n:])), gen)
+            costs = self._evaluate(budget, z)
+            if budget.record(g + 2, total, float(np.mean(costs)), costs.min(), progress, should_stop, n):
+                return budget.result(cancelled=g + 2 < total)
+        return budget.result()

@@ -1,0 +1,128 @@
+"""The baselines (MPPI, skill-based MPPI, Diffusion-ES): each lowers the cost of a toy problem with a known
+optimum, spends exactly its simulator budget and never more, and runs once on the real flip task."""
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from dcubed_ros.optim.baselines import BASELINES, DiffusionES, DiffusionESConfig, MPPI, MPPIConfig, SkillMPPI, \
+    SkillMPPIConfig
+from dcubed_ros.optim.baselines.base import Budget, BudgetExceeded
+from dcubed_ros.optim.latents import latents_to_actions
+from dcubed_ros.optim.planning import METHODS, optimiser_settings
+from dcubed_ros.optim.problem import Problem
+from dcubed_ros.skills.pretrained import load_skills
+
+
+class ToyProblem:
+    """Problem's interface over a quadratic: cost = mean squared distance to a target action sequence."""
+
+    def __init__(self, target, n_envs, n_hands=1, fixed_base=True):
+        self.target = np.asarray(target, dtype=np.float64)
+        self.horizon, self.action_dim = self.target.shape
+        self.n_envs, self.evaluations = n_envs, 0
+        self.spec = SimpleNamespace(n_hands=n_hands, fixed_base=fixed_base)
+        self.d0_in_loop = self.cost(np.zeros_like(self.target))
+
+    def cost(self, actions):
+        return ((np.asarray(actions) - self.target) ** 2).mean(axis=(-2, -1))
+
+    def evaluate(self, actions):
+        assert actions.shape == (self.n_envs, self.horizon, self.action_dim)
+        assert np.abs(actions).max() <= 1.0
+        self.evaluations += len(actions)
+        return self.cost(actions)
+
+
+@pytest.fixture(scope="module")
+def skills():
+    return load_skills("quick")
+
+
+@pytest.fixture(scope="module")
+def skill_target(skills):
+    """A toy whose optimum is the decoding of a known skill trajectory (an LDM sample)."""
+    z = skills.sample(1, torch.Generator().manual_seed(3), clip=3.0)[:, None]  # (1, hands, 15, Z)
+    return latents_to_actions(skills, z, fixed_base=True)[0]
+
+
+def test_mppi_lowers_a_quadratic_and_spends_its_budget_exactly():
+    t = np.linspace(0, 3 * np.pi, 40)  # low-dimensional: 40 steps x 2 actions (windows of 15 x 2)
+    target = 0.5 * np.sin(t[:, None] + np.arange(2)[None] * 0.3)
+    prob = ToyProblem(target, n_envs=30)
+    seen = []
+    res = MPPI(prob, MPPIConfig(samples=30, horizon=15, budget=30 * 60)).run(progress=seen.append)
+    assert res.evaluations == prob.evaluations == 30 * 60 and len(seen) == 60
+    assert res.cost == pytest.approx(prob.cost(res.actions)) and res.actions.shape == (40, 2)
+    assert res.cost < 0.5 * prob.d0_in_loop  # from the zero sequence towards the optimum (cost 0)
+    assert [r.diffusion_step for r in seen][::59] == [0, 25]  # the window recedes over the whole horizon
+    best = [r.best_cost for r in seen]
+    assert all(b1 <= b0 for b0, b1 in zip(best, best[1:]))
+
+
+def test_skill_mppi_lowers_the_distance_to_a_decoded_skill_trajectory(skills, skill_target):
+    prob = ToyProblem(skill_target, n_envs=10)
+    res = SkillMPPI(prob, SkillMPPIConfig(samples=10, budget=10 * 12), skills=skills).run()
+    assert res.evaluations == prob.evaluations == 120
+    assert res.cost == pytest.approx(prob.cost(res.actions), rel=1e-5)
+    first = res.history[0].current_cost  # the nominal: the prior mean's decoding
+    assert res.cost < 0.8 * first
+
+
+def test_diffusion_es_improves_on_its_initial_population(skills, skill_target):
+    prob = ToyProblem(skill_target, n_envs=8)
+    res = DiffusionES(prob, DiffusionESConfig(samples=8, init_steps=10, budget=8 * 10), skills=skills).run()
+    assert res.evaluations == prob.evaluations == 80 and len(res.history) == 10
+    assert res.cost == pytest.approx(prob.cost(res.actions), rel=1e-5)
+    assert res.cost < res.history[0].batch_best  # better than the best of the initial full-diffusion samples
+    truncation = [r.diffusion_step for r in res.history[1:]]
+    assert truncation[0] == 10 and truncation[-1] == 1 and truncation == sorted(truncation, reverse=True)
+
+
+@pytest.mark.parametrize("method", ["mppi", "skill_mppi", "diffusion_es"])
+def test_a_budget_overrun_is_impossible(method, skills):
+    cfg_cls, cls, _ = BASELINES[method]
+    prob = ToyProblem(np.zeros((150, 16)), n_envs=4)
+    res = cls(prob, cfg_cls(samples=4, budget=14, **({"init_steps": 2} if method == "diffusion_es" else {})),
+              skills=skills).run()
+    assert res.evaluations == prob.evaluations == 12  # whole batches of 4, never past 14
+    with pytest.raises(ValueError, match="less than one batch"):
+        cls(prob, cfg_cls(samples=4, budget=3), skills=skills).run()
+    budget = Budget(prob, 8)
+    budget.evaluate(np.zeros((4, 150, 16)))
+    budget.evaluate(np.zeros((4, 150, 16)))
+    with pytest.raises(BudgetExceeded):
+        budget.evaluate(np.zeros((4, 150, 16)))
+
+
+def test_cancel_stops_after_the_first_iteration():
+    prob = ToyProblem(np.full((150, 16), 0.3), n_envs=5)
+    res = MPPI(prob, MPPIConfig(samples=5, budget=50)).run(should_stop=lambda: True)
+    assert res.cancelled and res.evaluations == 5 and len(res.history) == 1
+
+
+def test_the_planner_knows_every_baseline_and_its_profile_settings():
+    for method, (cfg_cls, _, _) in BASELINES.items():
+        assert method in METHODS
+        for profile in ("quick", "paper"):
+            cfg = cfg_cls(**optimiser_settings(method, profile))
+            assert cfg.budget >= cfg.samples
+
+
+@pytest.fixture(scope="module")
+def flip():
+    prob = Problem("flip", 2, "quick", n_envs=2, arch="cpu")
+    yield prob
+    prob.close()
+
+
+@pytest.mark.parametrize("method,budget,extra", [("mppi", 2, {}), ("skill_mppi", 2, {}),
+                                                 ("diffusion_es", 4, {"init_steps": 2})])
+def test_one_iteration_on_the_flip_task(flip, skills, method, budget, extra):
+    cfg_cls, cls, _ = BASELINES[method]
+    before = flip.evaluations
+    res = cls(flip, cfg_cls(samples=2, budget=budget, **extra), skills=skills).run()
+    assert flip.evaluations - before == res.evaluations == budget
+    assert res.actions.shape == (150, 16) and np.abs(res.actions).max() <= 1.0  # flip: fixed base, 16 joints
+    assert np.isfinite(res.cost) and res.history[-1].best_cost == res.cost
