@@ -145,6 +145,25 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def cmd_eval(args) -> int:
+    """Evaluate methods on tasks x goals x seeds at one simulator budget; resumable (results.jsonl) and
+    summarised as a Markdown table (table.md) in --out."""
+    from .optim.evaluate import PAPER_TASK_ORDER, evaluate
+    from .optim.planning import METHODS
+
+    methods = args.methods.split(",")
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        print(f"dcubed eval: unknown method(s) {', '.join(unknown)}; available: {', '.join(METHODS)}", file=sys.stderr)
+        return 2
+    tasks = list(PAPER_TASK_ORDER) if args.tasks == "all" else args.tasks.split(",")
+    evaluate(methods, tasks, [int(g) for g in args.goals.split(",")], [int(s) for s in args.seeds.split(",")],
+             args.budget, args.profile, args.samples, args.out, args.workers,
+             None if args.arch == "auto" else args.arch)
+    print((Path(args.out) / "table.md").read_text())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dcubed", description=(
         "D-Cubed for a LEAP hand: latent-diffusion trajectory optimisation of dexterous deformable manipulation "
@@ -199,6 +218,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=int, default=15)
     _add_common(p)
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("eval", help="evaluate methods x tasks x goals x seeds (resumable, JSON lines + table)",
+                       description=cmd_eval.__doc__)
+    p.add_argument("--methods", default="dcubed", help="comma-separated methods (default: dcubed)")
+    p.add_argument("--tasks", default="all", help="comma-separated tasks or 'all' (default)")
+    p.add_argument("--goals", default="0,1", help="goal indices (default: 0,1)")
+    p.add_argument("--seeds", default="0,1", help="seeds (default: 0,1)")
+    p.add_argument("--budget", type=int, default=90,
+                   help="simulator rollouts per run, equal for every method (default 90 = D-Cubed's quick 10 x (8 + 1))")
+    p.add_argument("--samples", type=int, default=0,
+                   help="candidates per batch for every method (0 = each method's profile default)")
+    p.add_argument("--workers", type=int, default=1, help="local processes running in parallel (default: 1)")
+    p.add_argument("--out", default="docs/eval", help="folder of results.jsonl and table.md (default: docs/eval)")
+    _add_common(p)
+    p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("sheet", help="draw the contact sheet of the shipped goals", description=cmd_sheet.__doc__)
     p.add_argument("--out", help="image path (default: docs/tasks_<profile>.png)")

@@ -341,4 +341,6 @@ def test_rotation_by_size_gives_several_files_each_readable(graph):
         assert ours == [m.header.stamp.sec for t, _, _, m in mcap_ros2_messages(f) if t == g.topics["js"]]
         stamps += ours
     assert stamps == [1000 + i for i in range(n)]
-    assert LogReader(files[0]).topics()[g.topics["traj"]].message_count == 1
+    # the latched trajectory is recorded exactly once; on a loaded machine it may arrive after the first
+    # rotation, so which file holds it is not fixed
+    assert sum(LogReader(f).topics()[g.topics["traj"]].message_count for f in files) == 1
