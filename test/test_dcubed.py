@@ -39,7 +39,18 @@ def test_dcubed_returns_the_best_trajectory_it_evaluated(setup):
     assert res.evaluations == 2 * (2 + 1) == seen[-1].evaluations
     best = [r.best_cost for r in seen]
     assert all(b1 <= b0 for b0, b1 in zip(best, best[1:])) and res.cost == best[-1]
-    # the returned actions reproduce their recorded cost (the CPU simulator is deterministic)
+    # the returned actions reproduce their recorded cost (the CPU simulator is deterministic) and no step's
+    # candidates or mean did better
+    assert mean_prob.evaluate(res.actions[None])[0] == pytest.approx(res.cost, rel=1e-6)
+    assert res.cost <= min(min(r.batch_best, r.current_cost) for r in seen)
+
+
+def test_paper_return_value_is_the_best_mean(setup):
+    skills, prob, mean_prob = setup
+    seen = []
+    cfg = DCubedConfig(samples=2, reverse_steps=2, seed=1, return_best_evaluated=False)
+    res = DCubed(skills, prob, mean_prob, cfg).run(progress=seen.append)
+    assert res.cost == min(r.current_cost for r in seen)  # C_best: the predicted means' costs only
     assert mean_prob.evaluate(res.actions[None])[0] == pytest.approx(res.cost, rel=1e-6)
 
 

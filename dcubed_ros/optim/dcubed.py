@@ -31,6 +31,10 @@ class DCubedConfig:
     reverse_steps: int = 10  # K <= N: strided schedule (N = all trained steps)
     clip_x0: float | None = 3.0  # clamp predicted clean latents (normalised units)
     seed: int = 0
+    # Algorithm 1 returns decode(mu_best); a candidate sample evaluated on the way can be better (its cost is
+    # known, it is a rolled-out trajectory), so by default the lowest-cost trajectory evaluated is returned.
+    # False = exactly the paper's return value.
+    return_best_evaluated: bool = True
 
 
 @dataclass
@@ -38,7 +42,7 @@ class StepRecord:
     step: int  # 1..K
     diffusion_step: int  # tau_k
     evaluations: int  # rollouts so far
-    best_cost: float  # C_best so far
+    best_cost: float  # cost of what would be returned now (C_best, or the best evaluated: see the config)
     current_cost: float  # cost of this step's predicted mean mu_i
     batch_best: float  # lowest cost among this step's B candidates
     elapsed_s: float
@@ -108,6 +112,7 @@ class DCubed:
         shape = (cfg.samples, self.n_hands, sk.n_latents, sk.latent_dim)
         z = torch.randn(shape, generator=gen, device=sk.device)
         mu_best, c_best, evaluations = None, np.inf, 0
+        best_z, best_evaluated = None, np.inf  # the lowest-cost latents evaluated, sample or mean
         history, start, cancelled = [], time.perf_counter(), False
         for k, (tau, (c_x0, c_xt, var)) in enumerate(zip(taus, coefs), start=1):
             costs = self.problem.evaluate(self.actions(z))
@@ -119,9 +124,13 @@ class DCubed:
             evaluations += 1
             if cost_mu < c_best:
                 mu_best, c_best = mu, cost_mu
-            record = StepRecord(k, tau, evaluations, c_best, cost_mu, float(np.min(costs)),
+            for cand, c in ((z_best, float(np.min(costs))), (mu, cost_mu)):
+                if c < best_evaluated:
+                    best_z, best_evaluated = cand, c
+            reported = best_evaluated if cfg.return_best_evaluated else c_best
+            record = StepRecord(k, tau, evaluations, reported, cost_mu, float(np.min(costs)),
                                 time.perf_counter() - start, len(taus),
-                                max(0.0, 1.0 - c_best / max(self.problem.d0_in_loop, 1e-12)))
+                                max(0.0, 1.0 - reported / max(self.problem.d0_in_loop, 1e-12)))
             history.append(record)
             if progress is not None:
                 progress(record)
@@ -130,4 +139,6 @@ class DCubed:
                 break
             noise = torch.randn(shape, generator=gen, device=sk.device)
             z = mu_best + (var ** 0.5) * noise
+        if cfg.return_best_evaluated:
+            return Result(self.actions(best_z)[0], best_evaluated, evaluations, history, cancelled)
         return Result(self.actions(mu_best)[0], c_best, evaluations, history, cancelled)

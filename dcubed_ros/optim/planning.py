@@ -179,7 +179,7 @@ def save_plan(plan: Plan, out_dir, step_duration_s: float = 0.05, render: bool =
                    "positions": np.round(plan.positions, 6).tolist()}, f)
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ev = [h["evaluations"] for h in plan.history]
-    ax.plot(ev, [h["best_cost"] for h in plan.history], "o-", label="best (in-loop cost)")
+    ax.plot(ev, [h["best_cost"] for h in plan.history], "o-", label="best so far (in-loop cost)")
     ax.plot(ev, [h["batch_best"] for h in plan.history], ".", alpha=0.6, label="best of the step's samples")
     ax.set_xlabel("simulator rollouts")
     ax.set_ylabel("Sinkhorn cost")
