@@ -271,7 +271,10 @@ def test_sigkill_leaves_a_log_readable_up_to_its_last_chunk(graph):
     g.wait_subscribed()
     g.pubs["late"].publish(joint_state(900))
     g.wait(lambda: g.on_disk("late") == 1, what="the late best-effort topic")
-    assert "subscribing again to match" in g.output()
+    # (on a loaded machine the recorder may discover the publisher before its guessed subscription is up,
+    # and then subscribes with the publisher's QoS straight away)
+    out = g.output()
+    assert "subscribing again to match" in out or f"subscribed to {late} (sensor_msgs/msg/JointState, best_effort" in out
     sent = [joint_state(i) for i in range(30)]
     for msg in sent:
         g.pubs["js"].publish(msg)

@@ -126,11 +126,13 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
     from .dcubed import DCubed, DCubedConfig
 
     settings = optimiser_settings(req.method, req.profile)
-    if req.method == "dcubed":
-        samples = int(req.samples or settings.get("samples", 8))
-        steps = int(settings.get("reverse_steps", 10))
+    if req.method == "dcubed":  # its config's defaults, the profile's settings, then the request's
+        cfg = DCubedConfig(**settings)
+        cfg.seed = req.seed
+        cfg.samples = int(req.samples or cfg.samples)
         if req.budget:
-            steps = max(1, int(req.budget) // (samples + 1))  # each reverse step costs B + 1 rollouts
+            cfg.reverse_steps = max(1, int(req.budget) // (cfg.samples + 1))  # a reverse step costs B + 1 rollouts
+        samples = cfg.samples
     else:  # a baseline: its config's defaults, the profile's settings, then the request's
         cfg_cls, opt_cls, needs_skills = BASELINES[req.method]
         cfg = cfg_cls(**settings)
@@ -145,7 +147,6 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
     mean_problem = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch)
     try:
         if req.method == "dcubed":
-            cfg = DCubedConfig(samples=samples, reverse_steps=steps, seed=req.seed)
             result = DCubed(skills, problem, mean_problem, cfg).run(progress, should_stop)
         else:
             result = opt_cls(problem, cfg, skills=skills).run(progress, should_stop)
