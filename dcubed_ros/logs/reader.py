@@ -227,8 +227,8 @@ class LogReader:
         """The metadata records by name (e.g. ``dcubed_run``: task, goal, method, package version...)."""
         return {k: dict(v) for k, v in self._scan()[3].items()}
 
-    def messages(self, topics: Iterable[str] | None = None) -> Iterator[LogMessage]:
-        """Messages in file order (the recorder's order of arrival), optionally only some topics."""
+    def _message_records(self, topics):
+        """(channel, schema or None, message record) in file order, optionally only some topics."""
         from mcap.records import Channel, Message, Schema
 
         wanted = set(topics) if topics is not None else None
@@ -236,50 +236,40 @@ class LogReader:
         for r in self._records():
             if isinstance(r, Message):
                 ch = channels.get(r.channel_id)
-                if ch is None or (wanted is not None and ch.topic not in wanted):
-                    continue
-                schema = schemas.get(ch.schema_id)
-                yield LogMessage(ch.topic, schema.name if schema else "", r.log_time, r.publish_time, r.data,
-                                 r.sequence)
+                if ch is not None and (wanted is None or ch.topic in wanted):
+                    yield ch, schemas.get(ch.schema_id), r
             elif isinstance(r, Channel):
                 channels[r.id] = r
             elif isinstance(r, Schema):
                 schemas[r.id] = r
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[LogMessage]:
+        """Messages in file order (the recorder's order of arrival), optionally only some topics."""
+        for ch, schema, r in self._message_records(topics):
+            yield LogMessage(ch.topic, schema.name if schema else "", r.log_time, r.publish_time, r.data, r.sequence)
 
     def decoded(self, topics: Iterable[str] | None = None) -> Iterator[tuple[LogMessage, object]]:
         """``(LogMessage, message)`` with the message decoded by mcap_ros2 from the file's own schema
         (attribute access like the ROS message: ``msg.header.stamp.sec``, ``msg.position``...)."""
-        from mcap.records import Channel, Message, Schema
         from mcap_ros2.decoder import DecoderFactory
 
-        factory = DecoderFactory()
-        wanted = set(topics) if topics is not None else None
-        schemas, channels, decoders = {}, {}, {}
-        for r in self._records():
-            if isinstance(r, Message):
-                ch = channels.get(r.channel_id)
-                if ch is None or (wanted is not None and ch.topic not in wanted):
-                    continue
-                schema = schemas.get(ch.schema_id)
-                if r.channel_id not in decoders:
-                    try:
-                        decoders[r.channel_id] = factory.decoder_for(ch.message_encoding, schema)
-                    except Exception as e:  # noqa: BLE001
-                        raise LogError(self.path, f"cannot decode topic {ch.topic}: schema "
-                                                  f"{schema.name if schema else '?'} does not parse ({e})") from None
-                decode = decoders[r.channel_id]
-                if decode is None:
-                    raise LogError(self.path, f"topic {ch.topic} is not ROS 2 CDR with a ros2msg schema")
+        factory, decoders = DecoderFactory(), {}
+        for ch, schema, r in self._message_records(topics):
+            if ch.id not in decoders:
                 try:
-                    msg = decode(r.data)
+                    decoders[ch.id] = factory.decoder_for(ch.message_encoding, schema)
                 except Exception as e:  # noqa: BLE001
-                    raise LogError(self.path, f"a message of {ch.topic} at log time {r.log_time} does not "
-                                              f"decode as {schema.name} ({type(e).__name__}: {e})") from None
-                yield LogMessage(ch.topic, schema.name, r.log_time, r.publish_time, r.data, r.sequence), msg
-            elif isinstance(r, Channel):
-                channels[r.id] = r
-            elif isinstance(r, Schema):
-                schemas[r.id] = r
+                    raise LogError(self.path, f"cannot decode topic {ch.topic}: schema "
+                                              f"{schema.name if schema else '?'} does not parse ({e})") from None
+            decode = decoders[ch.id]
+            if decode is None:
+                raise LogError(self.path, f"topic {ch.topic} is not ROS 2 CDR with a ros2msg schema")
+            try:
+                msg = decode(r.data)
+            except Exception as e:  # noqa: BLE001
+                raise LogError(self.path, f"a message of {ch.topic} at log time {r.log_time} does not "
+                                          f"decode as {schema.name} ({type(e).__name__}: {e})") from None
+            yield LogMessage(ch.topic, schema.name, r.log_time, r.publish_time, r.data, r.sequence), msg
 
     def ros_messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[LogMessage, object]]:
         """``(LogMessage, message)`` deserialised by rclpy into the message classes (needs rclpy and the
