@@ -146,3 +146,19 @@ def python_child():
                 proc.kill()
                 proc.wait()
         log.close()
+
+
+# --- the simulated LEAP hand bus ---------------------------------------------------------------------------
+
+@pytest.fixture
+def bus():
+    """A fresh simulated hand (16 motors) registered under a unique `sim:` port name (``bus.port_name``)."""
+    import uuid
+
+    from dcubed_ros.bus.sim_bus import SimBus, register_bus, unregister_bus
+
+    bus = SimBus()
+    name = "test_" + uuid.uuid4().hex[:8]
+    bus.port_name = register_bus(name, bus)
+    yield bus
+    unregister_bus(name)

@@ -1,6 +1,5 @@
 """The LEAP hand client on dynamixel-sdk against the simulated bus: start-up lands in the control table,
 clamping and speed limit, fresh readings, and each fault gives a clear exception naming the motor."""
-import uuid
 
 import numpy as np
 import pytest
@@ -9,17 +8,9 @@ from dcubed_ros.bus import control_table as ct
 from dcubed_ros.bus import protocol as p
 from dcubed_ros.bus.errors import (BusDisconnected, HardwareFault, MotorConfigError, MotorNotResponding)
 from dcubed_ros.bus.leap_client import HandConfig, LeapHandClient
-from dcubed_ros.bus.sim_bus import SimBus, register_bus, unregister_bus
 from dcubed_ros.hand import LOWER, UPPER, conversions
 
 
-@pytest.fixture
-def bus():
-    bus = SimBus()
-    name = "client_" + uuid.uuid4().hex[:8]
-    bus.port_name = register_bus(name, bus)
-    yield bus
-    unregister_bus(name)
 
 
 def make_client(bus, **kw):

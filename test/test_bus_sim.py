@@ -1,7 +1,6 @@
 """The simulated bus through dynamixel-sdk's unmodified PortHandler/PacketHandler: what real XC330s answer,
 the control-table rules, dynamics, faults, and the same over a pseudo-terminal."""
 import time
-import uuid
 
 import pytest
 
@@ -11,7 +10,6 @@ import dynamixel_sdk.port_handler as port_handler
 from dcubed_ros.bus import control_table as ct
 from dcubed_ros.bus import fake_serial
 from dcubed_ros.bus import protocol as p
-from dcubed_ros.bus.sim_bus import SimBus, register_bus, unregister_bus
 
 
 @pytest.fixture
@@ -19,13 +17,6 @@ def fast_timeouts(monkeypatch):
     monkeypatch.setattr(port_handler, "LATENCY_TIMER", 1)
 
 
-@pytest.fixture
-def bus():
-    bus = SimBus()
-    name = "test_" + uuid.uuid4().hex[:8]
-    bus.port_name = register_bus(name, bus)
-    yield bus
-    unregister_bus(name)
 
 
 @pytest.fixture
