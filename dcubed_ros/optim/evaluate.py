@@ -71,7 +71,8 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
     results_path = out / "results.jsonl"
     rows = load_results(results_path)
     done = {key_of(r) for r in rows}
-    todo = [RunKey(m, t, g, s, budget, samples, profile) for m in methods for t in tasks for g in goals for s in seeds]
+    # seeds and goals outermost: an evaluation stopped part way has covered every method and task evenly
+    todo = [RunKey(m, t, g, s, budget, samples, profile) for s in seeds for g in goals for t in tasks for m in methods]
     todo = [k for k in todo if k not in done]
     log(f"{len(done)} runs already in {results_path}; {len(todo)} to go")
     with open(results_path, "a") as f:
