@@ -16,6 +16,9 @@ package_name = "dcubed_ros"
 # with `setup.py install_data`. Under colcon the console scripts of the same names land there last.
 NODE_LAUNCHERS = sorted(glob("scripts/*"))
 
+# `dcubed eval --ray ADDRESS`: runs fanned out over a Ray cluster (imported only then); the tests use it too.
+RAY = ["ray==2.61.0"]
+
 ROS_WHEELS = [
     "ros-jazzy-rclpy[fastrtps]==7.1.6",
     "ros-jazzy-common-interfaces==5.3.6",
@@ -61,10 +64,16 @@ setup(
         "mcap-ros2-support==0.6.0",
         "opencv-python-headless==4.14.0.94",
         "matplotlib>=3.8",
+        # the evaluation report's IQM with stratified-bootstrap CIs (an sdist, pure Python; it brings arch,
+        # statsmodels, pandas, seaborn and absl-py, all with wheels). rliable wants arch < 8, and arch 7.2 does
+        # not import under pandas 3 (pandas.util._decorators.deprecate_kwarg changed its arguments): pandas 2.
+        "rliable==1.2.0",
+        "pandas==2.3.3",
     ],
     extras_require={
         "ros": ROS_WHEELS,
-        "test": ["pytest==9.2.0", "rosbags==0.11.9", "colcon-core==0.21.3", "colcon-ros==0.5.0",
+        "ray": RAY,
+        "test": [*RAY, "pytest==9.2.0", "rosbags==0.11.9", "colcon-core==0.21.3", "colcon-ros==0.5.0",
                  "colcon-python-setup-py==0.2.9", "colcon-cmake==0.2.30", "colcon-library-path",
                  "colcon-package-selection", "colcon-parallel-executor", "colcon-output", "colcon-bash"],
     },

@@ -146,9 +146,25 @@ def cmd_replay(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    """Evaluate methods on tasks x goals x seeds at one simulator budget; resumable (results.jsonl) and
-    summarised as a Markdown table (table.md) in --out."""
-    from .optim.evaluate import PAPER_TASK_ORDER, evaluate
+    """Evaluate methods on tasks x goals x seeds at one simulator budget; resumable (results.jsonl),
+    summarised as a Markdown table (table.md) and a report (report.md with the IQM of each method and its 95%
+    bootstrap CI, iqm.png, the ablation plots the rows allow, improvement_steps.png) in --out. Runs go to local
+    processes (--workers) or to a Ray cluster (--ray). --report-only redraws table and report from the
+    results already in --out without running anything."""
+    from .optim.evaluate import PAPER_TASK_ORDER, evaluate, load_results, table
+
+    out = Path(args.out)
+    if args.report_only:
+        from .optim.report import write_report
+
+        rows = load_results(out / "results.jsonl")
+        if not rows:
+            print(f"dcubed eval --report-only: no results in {out / 'results.jsonl'}", file=sys.stderr)
+            return 1
+        (out / "table.md").write_text(table(rows))
+        write_report(rows, out)
+        print((out / "table.md").read_text())
+        return 0
     from .optim.planning import METHODS
 
     methods = args.methods.split(",")
@@ -158,9 +174,9 @@ def cmd_eval(args) -> int:
         return 2
     tasks = list(PAPER_TASK_ORDER) if args.tasks == "all" else args.tasks.split(",")
     evaluate(methods, tasks, [int(g) for g in args.goals.split(",")], [int(s) for s in args.seeds.split(",")],
-             args.budget, args.profile, args.samples, args.out, args.workers,
-             None if args.arch == "auto" else args.arch)
-    print((Path(args.out) / "table.md").read_text())
+             args.budget, args.profile, args.samples, out, args.workers,
+             None if args.arch == "auto" else args.arch, ray=args.ray, ray_gpus=args.ray_gpus)
+    print((out / "table.md").read_text())
     return 0
 
 
@@ -219,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=cmd_replay)
 
-    p = sub.add_parser("eval", help="evaluate methods x tasks x goals x seeds (resumable, JSON lines + table)",
+    p = sub.add_parser("eval", help="evaluate methods x tasks x goals x seeds (resumable, JSON lines, table, report)",
                        description=cmd_eval.__doc__)
     p.add_argument("--methods", default="dcubed", help="comma-separated methods (default: dcubed)")
     p.add_argument("--tasks", default="all", help="comma-separated tasks or 'all' (default)")
@@ -229,8 +245,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulator rollouts per run, equal for every method (default 90 = D-Cubed's quick 10 x (8 + 1))")
     p.add_argument("--samples", type=int, default=0,
                    help="candidates per batch for every method (0 = each method's profile default)")
-    p.add_argument("--workers", type=int, default=1, help="local processes running in parallel (default: 1)")
-    p.add_argument("--out", default="docs/eval", help="folder of results.jsonl and table.md (default: docs/eval)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="local processes running in parallel, or the CPUs of a `--ray local` instance (default: 1)")
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="run each run as a Ray remote task instead: 'auto' (the cluster of `ray start`), 'local' (a "
+                        "fresh local instance) or ray://host:port; results are recorded as they complete, as locally")
+    p.add_argument("--ray-gpus", type=float, default=0.0,
+                   help="GPUs each Ray task asks for (e.g. 1 or 0.5 with --profile paper; default: 0)")
+    p.add_argument("--report-only", action="store_true",
+                   help="run nothing: redraw table.md and the report (report.md, iqm.png, ablation_*.png, "
+                        "improvement_steps.png) from --out/results.jsonl")
+    p.add_argument("--out", default="docs/eval",
+                   help="folder of results.jsonl, table.md and the report (default: docs/eval)")
     _add_common(p)
     p.set_defaults(func=cmd_eval)
 

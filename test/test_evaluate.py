@@ -21,3 +21,152 @@ def test_runner_resumes_and_tables(tmp_path):
     md = (tmp_path / "table.md").read_text()
     assert "| method | Flip |" in md and "| dcubed |" in md and "(n=2)" in md
     assert "| dcubed | " in table([json.loads(lines[0])]).splitlines()[2]
+
+
+# --- the report ------------------------------------------------------------------------------------------
+
+import os
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+
+from dcubed_ros.optim import report
+from dcubed_ros.optim.evaluate import RunKey
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _row(method, task, seed, improvement, samples=0, goal=0, budget=30, curve=((9, 0.09), (18, 0.08))):
+    return {"method": method, "task": task, "goal": goal, "seed": seed, "budget": budget, "samples": samples,
+            "profile": "quick", "normalised_improvement": improvement, "d0": 0.1, "final_distance": 0.1,
+            "in_loop_cost": curve[-1][1], "evaluations": curve[-1][0], "curve": [list(c) for c in curve],
+            "wall_s": 1.0}
+
+
+def _ablation_rows():
+    rows = []
+    for task in ("folding", "flip"):
+        for seed in range(3):
+            for method, base in (("dcubed", 0.4), ("dcubed_raw", 0.2), ("dcubed_grad", 0.5), ("mppi", 0.1)):
+                rows.append(_row(method, task, seed, base + 0.01 * seed))
+            for samples in (4, 16):  # the samples ablation; 0 (above) is the profile's 8
+                rows.append(_row("dcubed", task, seed, 0.3 + samples / 100, samples=samples))
+    return rows
+
+
+def test_report_draws_what_the_rows_support(tmp_path):
+    rows = _ablation_rows()
+    written = report.write_report(rows, tmp_path, reps=200, log=lambda *a: None)
+    names = {"iqm.png", "ablation_samples.png", "ablation_skills.png", "ablation_grad.png", "improvement_steps.png"}
+    assert {p.name for p in written} == names | {"report.md"}
+    for n in names:
+        assert (tmp_path / n).read_bytes()[:8] == PNG and (tmp_path / n).stat().st_size > 5000
+    md = (tmp_path / "report.md").read_text()
+    # dcubed ran at three sample counts: one IQM label per setting; mppi 0.10, 0.11, 0.12 on both tasks
+    assert "| dcubed (samples default) |" in md and "| dcubed (samples 16) |" in md
+    mppi = next(line for line in md.splitlines() if line.startswith("| mppi |"))
+    assert "| 0.110 |" in mppi and "3 x 2" in mppi and "folding, flip" in mppi
+    assert "not drawn" not in md and "cover different tasks" not in md
+
+    # only baseline rows: no ablation or diffusion-step figure, and the stale ones are removed
+    report.write_report([r for r in rows if r["method"] == "mppi"], tmp_path, reps=200, log=lambda *a: None)
+    assert not any((tmp_path / n).exists() for n in names - {"iqm.png"})
+    assert (tmp_path / "report.md").read_text().count("not drawn") == 4
+
+    # the CLI: --report-only redraws table and report from results.jsonl and runs nothing
+    from dcubed_ros.cli import main
+
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert main(["eval", "--report-only", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "ablation_grad.png").is_file() and "| dcubed_grad |" in (tmp_path / "table.md").read_text()
+    assert main(["eval", "--report-only", "--out", str(tmp_path / "empty")]) == 1
+
+
+def test_iqm_is_rliables_and_by_hand():
+    from rliable import metrics
+
+    # method a: 4 runs x 2 tasks, scores 0.0 .. 0.7; the IQM drops the 2 lowest and 2 highest: mean(0.2..0.5)
+    rows = [_row("a", task, seed, (2 * seed + j) / 10)
+            for seed in range(4) for j, task in enumerate(("folding", "flip"))]
+    rows += [_row("b", task, seed, 0.25) for seed in range(3) for task in ("folding", "flip")]
+    rows.append(_row("b", "flip", 3, 0.9))  # one run more on flip: left out, so that the matrix is runs x tasks
+    matrix, tasks, left_out = report.score_matrix([r for r in rows if r["method"] == "a"])
+    assert tasks == ["folding", "flip"] and matrix.shape == (4, 2) and left_out == 0
+    assert list(matrix[:, 0]) == [0.0, 0.2, 0.4, 0.6] and list(matrix[:, 1]) == [0.1, 0.3, 0.5, 0.7]
+
+    state = np.random.get_state()
+    est = {e["label"]: e for e in report.iqm_estimates(rows, reps=500)}
+    assert np.random.get_state()[1].tolist() == state[1].tolist()  # the caller's random state is untouched
+    a, b = est["a"], est["b"]
+    assert a["iqm"] == pytest.approx(0.35) and a["iqm"] == pytest.approx(metrics.aggregate_iqm(matrix))
+    assert 0.0 <= a["lo"] < 0.35 < a["hi"] <= 0.7
+    assert (b["iqm"], b["lo"], b["hi"], b["runs"], b["left_out"]) == (0.25, 0.25, 0.25, 3, 1)
+    again = {e["label"]: e for e in report.iqm_estimates(rows, reps=500)}
+    assert (again["a"]["lo"], again["a"]["hi"]) == (a["lo"], a["hi"])  # a redrawn report does not change
+    md = report.iqm_markdown(list(est.values()), 500)
+    assert "| a | 0.350 | [" in md and "| b | 0.250 | [0.250, 0.250] | 3 x 2 |" in md and "(1 runs left out" in md
+
+
+def test_step_curves_from_the_initial_in_loop_cost():
+    initial = report.initial_in_loop_cost("flip", 0, "quick")
+    assert 0 < initial < 1
+    rows = [_row("dcubed", "flip", 0, 0.3, curve=((9, 2 * initial), (18, 0.5 * initial), (27, 0.25 * initial))),
+            _row("dcubed", "flip", 1, 0.3, curve=((9, initial), (18, 0.5 * initial))),
+            _row("mppi", "flip", 0, 0.3)]  # not a diffusion method: no curve
+    curves = report.step_curves(rows)
+    assert list(curves) == [("dcubed", "flip")]
+    # step 1: max(0, 1 - 2) = 0 and 0; step 2: 0.5 and 0.5; step 3: only seed 0 got there, 0.75
+    np.testing.assert_allclose(curves[("dcubed", "flip")], [0.0, 0.5, 0.75])
+
+
+def test_initial_in_loop_cost_is_the_problems():
+    from dcubed_ros.optim.problem import Problem
+
+    problem = Problem("flip", 1, "quick", n_envs=1, arch="cpu")
+    try:
+        assert report.initial_in_loop_cost("flip", 1, "quick") == pytest.approx(problem.d0_in_loop, rel=1e-6)
+    finally:
+        problem.close()
+
+
+# --- Ray fan-out -----------------------------------------------------------------------------------------
+
+def test_ray_fan_out_records_and_resumes(tmp_path):
+    ray = pytest.importorskip("ray")
+
+    def quick_run(key, arch):
+        """A real but cheap run: the untouched initial state's in-loop cost, computed in a Ray worker."""
+        import os as worker_os
+
+        from dcubed_ros.optim.report import initial_in_loop_cost
+
+        cost = initial_in_loop_cost(key.task, key.goal, key.profile)
+        return {**asdict(key), "normalised_improvement": 0.0, "d0": cost, "final_distance": cost,
+                "in_loop_cost": cost, "evaluations": 0, "curve": [[0, cost]], "wall_s": 0.0,
+                "pid": worker_os.getpid(), "arch": arch}
+
+    def must_not_run(key, arch):
+        raise AssertionError(f"{key} was already done")
+
+    kw = dict(methods=["dcubed", "mppi"], tasks=["flip"], goals=[0, 1], seeds=[0], budget=3, out=tmp_path,
+              arch="cpu", log=lambda *a: None, ray="local", workers=2, report=False)
+    rows = evaluate(run=quick_run, **kw)
+    assert not ray.is_initialized()  # the instance evaluate() started is shut down again
+    keys = {RunKey(m, "flip", g, 0, 3, 0, "quick") for m in ("dcubed", "mppi") for g in (0, 1)}
+    assert {RunKey(*(r[f] for f in RunKey.__dataclass_fields__)) for r in rows} == keys
+    assert all(r["pid"] != os.getpid() and r["arch"] == "cpu" for r in rows)  # ran in Ray workers
+    for r in rows:
+        assert r["d0"] == pytest.approx(report.initial_in_loop_cost("flip", r["goal"], "quick"))
+    lines = (tmp_path / "results.jsonl").read_text().splitlines()
+    assert len(lines) == 4 and sorted(lines) == sorted(json.dumps(r) for r in rows)
+
+    again = evaluate(run=must_not_run, **kw)
+    assert len(again) == 4 and (tmp_path / "results.jsonl").read_text().splitlines() == lines
+
+    # one result lost: only that run goes to Ray again
+    (tmp_path / "results.jsonl").write_text("\n".join(lines[1:]) + "\n")
+    rows = evaluate(run=quick_run, **kw)
+    after = (tmp_path / "results.jsonl").read_text().splitlines()
+    assert len(rows) == 4 and after[:3] == lines[1:] and json.loads(after[3])["goal"] == json.loads(lines[0])["goal"]
+    assert json.loads(after[3])["method"] == json.loads(lines[0])["method"]

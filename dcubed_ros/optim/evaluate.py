@@ -3,9 +3,14 @@
 Every finished run is one JSON line in `results.jsonl` (flushed as it completes), keyed by method, task,
 goal, seed, budget, samples and profile; running again skips the keys already there, so an evaluation can be
 accumulated over several sittings or machines. `table()` turns the lines into the paper's table layout
-(mean +- std of the normalised improvement per method and task).
+(mean +- std of the normalised improvement per method and task); `report.write_report()` draws the figures
+(IQM with bootstrap CIs, ablations, improvement over the diffusion steps).
+
+Runs go to local processes (`workers`) or, with `ray=ADDRESS`, to Ray remote tasks on a cluster; either way
+each result is recorded the moment it arrives.
 
     dcubed eval --methods dcubed,mppi,skill_mppi,diffusion_es --goals 0,1 --seeds 0,1 --budget 90 --out docs/eval
+    dcubed eval ... --ray auto        # on the Ray cluster this machine belongs to (`ray start` first)
 """
 from __future__ import annotations
 
@@ -63,9 +68,40 @@ def key_of(row: dict) -> RunKey:
     return RunKey(*(row[f] for f in RunKey.__dataclass_fields__))
 
 
+def ray_results(todo, run, arch, address: str, workers: int = 1, gpus: float = 0.0):
+    """Each run as a Ray remote task; yields the rows in the order they finish.
+
+    `address` is ray.init's: 'auto' (the cluster this machine is part of), 'local' (a fresh local instance with
+    `workers` CPUs, shut down afterwards) or 'ray://host:port' (Ray Client). Every node needs dcubed_ros and
+    its data installed, as here. If Ray is already initialised in this process, that connection is used."""
+    if not todo:  # no Ray instance started for nothing
+        return
+    try:
+        import ray
+    except ImportError as e:
+        raise RuntimeError("--ray needs Ray: pip install 'dcubed_ros[ray]'") from e
+    started = not ray.is_initialized()
+    if started:
+        local = dict(num_cpus=max(1, workers), include_dashboard=False) if address == "local" else {}
+        ray.init(address=address, **local)
+    try:
+        remote = ray.remote(num_cpus=1, num_gpus=gpus)(run)
+        pending = [remote.remote(k, arch) for k in todo]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
+
+
 def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", samples: int = 0,
-             out="docs/eval", workers: int = 1, arch: str | None = None, log=print) -> list[dict]:
-    """Run every missing combination; returns all result rows (old and new)."""
+             out="docs/eval", workers: int = 1, arch: str | None = None, log=print, run=run_one,
+             ray: str | None = None, ray_gpus: float = 0.0, report: bool = True) -> list[dict]:
+    """Run every missing combination; returns all result rows (old and new).
+
+    `run(key, arch) -> row` does one run (run_one; tests pass a quick one). `ray`: a Ray address to fan the runs
+    out to instead of `workers` local processes. `report`: draw report.write_report()'s figures at the end."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / "results.jsonl"
@@ -74,7 +110,7 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
     # seeds and goals outermost: an evaluation stopped part way has covered every method and task evenly
     todo = [RunKey(m, t, g, s, budget, samples, profile) for s in seeds for g in goals for t in tasks for m in methods]
     todo = [k for k in todo if k not in done]
-    log(f"{len(done)} runs already in {results_path}; {len(todo)} to go")
+    log(f"{len(done)} runs already in {results_path}; {len(todo)} to go" + (f" (Ray: {ray})" if ray else ""))
     with open(results_path, "a") as f:
         if results_path.stat().st_size and not results_path.read_bytes().endswith(b"\n"):
             f.write("\n")  # end a line cut short by a crash, so the next result starts a line of its own
@@ -86,14 +122,21 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
             log(f"  {row['method']:>12s} {row['task']:>8s} goal {row['goal']} seed {row['seed']}: improvement "
                 f"{row['normalised_improvement']:.3f} ({row['evaluations']} rollouts, {row['wall_s']:.0f} s)")
 
-        if workers <= 1:
+        if ray:
+            for row in ray_results(todo, run, arch, ray, workers, ray_gpus):
+                record(row)
+        elif workers <= 1:
             for k in todo:
-                record(run_one(k, arch))
+                record(run(k, arch))
         else:  # separate processes: each owns its own Taichi runtime
             with ProcessPoolExecutor(max_workers=workers) as pool:
-                for fut in as_completed([pool.submit(run_one, k, arch) for k in todo]):
+                for fut in as_completed([pool.submit(run, k, arch) for k in todo]):
                     record(fut.result())
     (out / "table.md").write_text(table(rows))
+    if report:
+        from .report import write_report
+
+        write_report(rows, out, log=log)
     return rows
 
 

@@ -1,0 +1,332 @@
+"""The evaluation report: figures and a Markdown summary drawn from the result rows of `results.jsonl`.
+
+    write_report(load_results("docs/eval/results.jsonl"), "docs/eval")   # or: dcubed eval --report-only
+
+What it writes into the output folder, one file per idea:
+
+- `iqm.png` and `report.md`: the interquartile mean (IQM) of the normalised improvement per method with 95%
+  stratified-bootstrap confidence intervals (rliable). With a handful of runs per task a mean +- std table
+  hides how little the runs support; the IQM ignores the outlying quarter at each end and the CI says how far
+  the aggregate could move under other seeds.
+- `ablation_samples.png`: D-Cubed's improvement against the number of candidates per reverse step.
+- `ablation_skills.png`: D-Cubed (latent skills) against `dcubed_raw` (diffusion over raw actions).
+- `ablation_grad.png`: D-Cubed against `dcubed_grad` (with extra gradient guidance).
+- `improvement_steps.png`: improvement of the best-so-far in-loop cost over the optimisation steps of the
+  diffusion methods (the paper's appendix figure).
+
+Each ablation is drawn only when the rows it needs exist; report.md says which were left out and why.
+A method run in several settings (profile, budget, samples) gets one label per setting, so that runs at
+different budgets are never pooled.
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from .evaluate import PAPER_TASK_ORDER
+
+# Methods in the order figures and tables list them; others follow alphabetically.
+METHOD_ORDER = ("dcubed", "dcubed_raw", "dcubed_grad", "diffusion_es", "ldm_guidance", "skill_mppi", "mppi",
+                "grad_opt")
+DIFFUSION_METHODS = ("dcubed", "dcubed_raw", "dcubed_grad", "diffusion_es", "ldm_guidance")
+SETTING_FIELDS = ("profile", "budget", "samples")
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _method_rank(method: str):
+    return (METHOD_ORDER.index(method), "") if method in METHOD_ORDER else (len(METHOD_ORDER), method)
+
+
+def _tasks(rows) -> list[str]:
+    """The tasks present, in the paper's order (unknown ones last)."""
+    present = {r["task"] for r in rows}
+    return [t for t in PAPER_TASK_ORDER if t in present] + sorted(present - set(PAPER_TASK_ORDER))
+
+
+def _setting(row) -> tuple:
+    return tuple(row[f] for f in SETTING_FIELDS)
+
+
+def _describe(setting: tuple, fields=SETTING_FIELDS) -> str:
+    names = dict(zip(SETTING_FIELDS, setting))
+    return ", ".join(str(names[f]) if f == "profile" else f"{f} {names[f] or 'default'}" for f in fields)
+
+
+def labelled(rows) -> dict[str, list[dict]]:
+    """Rows per label: the method's name, with the setting that differs added where a method was run in several
+    (pooling budgets or sample counts would hide what each bought)."""
+    settings = defaultdict(set)
+    for r in rows:
+        settings[r["method"]].add(_setting(r))
+    groups = {}
+    for method in sorted(settings, key=_method_rank):
+        varying = [f for i, f in enumerate(SETTING_FIELDS) if len({s[i] for s in settings[method]}) > 1]
+        for s in sorted(settings[method]):
+            label = method if not varying else f"{method} ({_describe(s, varying)})"
+            groups[label] = [r for r in rows if r["method"] == method and _setting(r) == s]
+    return groups
+
+
+def score_matrix(rows) -> tuple[np.ndarray, list[str], int]:
+    """(runs x tasks) normalised improvements of one label, the layout rliable's stratified bootstrap wants.
+
+    A run is a (seed, goal) pair. The matrix must be rectangular, so a task with more runs than the label's
+    others keeps its first ones in evaluation order (seeds outermost); returns the matrix, its tasks, and how
+    many runs were left out."""
+    by_task = defaultdict(dict)
+    for r in rows:
+        by_task[r["task"]].setdefault((r["seed"], r["goal"]), float(r["normalised_improvement"]))
+    tasks = _tasks(rows)
+    n = min(len(by_task[t]) for t in tasks)
+    columns = [[v for _, v in sorted(by_task[t].items())][:n] for t in tasks]
+    left_out = sum(len(by_task[t]) for t in tasks) - n * len(tasks)
+    return np.array(columns, dtype=np.float64).T, tasks, left_out
+
+
+def iqm_estimates(rows, reps: int = 5000, seed: int = 0) -> list[dict]:
+    """IQM of the normalised improvement per label with its 95% stratified-bootstrap CI (percentile method):
+    [{label, iqm, lo, hi, runs, tasks, left_out}]."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    groups = labelled(rows)
+    matrices = {label: score_matrix(g) for label, g in groups.items()}
+    # rliable's StratifiedBootstrap draws its indices from numpy's global generator (not from random_state):
+    # seed it for a report that does not change between redraws, and leave the caller's state as it was.
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        points, cis = rly.get_interval_estimates({k: m for k, (m, _, _) in matrices.items()},
+                                                 lambda s: np.array([metrics.aggregate_iqm(s)]), reps=reps)
+    finally:
+        np.random.set_state(state)
+    return [{"label": k, "iqm": float(points[k][0]), "lo": float(cis[k][0, 0]), "hi": float(cis[k][1, 0]),
+             "runs": m.shape[0], "tasks": tasks, "left_out": left_out}
+            for k, (m, tasks, left_out) in matrices.items()]
+
+
+def iqm_markdown(estimates: list[dict], reps: int) -> str:
+    lines = ["## IQM of the normalised improvement", "",
+             "| method | IQM | 95% CI | runs x tasks | tasks |", "|---|---|---|---|---|"]
+    for e in estimates:
+        lines.append(f"| {e['label']} | {e['iqm']:.3f} | [{e['lo']:.3f}, {e['hi']:.3f}] | "
+                     f"{e['runs']} x {len(e['tasks'])} | {', '.join(e['tasks'])} |")
+    left_out = sum(e["left_out"] for e in estimates)
+    lines += ["", "Interquartile mean (the 25% trimmed mean over all runs and tasks, rliable `aggregate_iqm`) with "
+              f"95% percentile stratified-bootstrap confidence intervals (runs resampled within each task, {reps} "
+              "replications, rliable `get_interval_estimates`). A run is one (goal, seed) pair; a method's tasks "
+              "must have equally many, so a task with more keeps its first ones"
+              + (f" ({left_out} runs left out here)." if left_out else " (none left out here).")
+              + " With one run per task the interval is a single point: it says nothing about other seeds."]
+    if len({tuple(e["tasks"]) for e in estimates}) > 1:
+        lines += ["", "**The methods here cover different tasks**: compare their IQMs only over the same tasks."]
+    return "\n".join(lines) + "\n"
+
+
+def plot_iqm(estimates: list[dict], path) -> None:
+    """IQM per method, its 95% CI as a horizontal error bar (the layout of rliable's interval plots)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 0.45 * len(estimates) + 1.4))
+    y = np.arange(len(estimates))[::-1]
+    iqm = np.array([e["iqm"] for e in estimates])
+    err = np.array([[e["iqm"] - e["lo"] for e in estimates], [e["hi"] - e["iqm"] for e in estimates]])
+    ax.barh(y, iqm, xerr=err, color="tab:blue", alpha=0.75, capsize=4)
+    ax.set_yticks(y, [e["label"] for e in estimates])
+    ax.set_xlim(0, max(0.05, max(e["hi"] for e in estimates) * 1.15))
+    ax.set_xlabel("IQM of the normalised improvement (95% stratified-bootstrap CI)")
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _grid(n: int, width: float = 4.0, height: float = 3.2):
+    plt = _plt()
+    cols = min(3, n)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(width * cols, height * rows), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    return plt, fig, list(axes.flat[:n])
+
+
+@lru_cache(maxsize=None)
+def default_samples(method: str, profile: str) -> int:
+    """The method's candidates per batch in the profile (what `samples` 0 in a row means)."""
+    from .. import config
+
+    return int(config.profile(profile).get("optim", {}).get(method, {}).get("samples", 0))
+
+
+def plot_samples(rows, path) -> bool:
+    """D-Cubed's improvement (mean +- std over runs) against candidates per reverse step, per task; one line per
+    (profile, budget). Drawn when some task has dcubed rows at two or more sample counts."""
+    curves = defaultdict(lambda: defaultdict(list))  # (task, profile, budget) -> samples -> improvements
+    for r in rows:
+        if r["method"] == "dcubed":
+            samples = r["samples"] or default_samples("dcubed", r["profile"])
+            curves[(r["task"], r["profile"], r["budget"])][samples].append(r["normalised_improvement"])
+    curves = {k: v for k, v in curves.items() if len(v) >= 2}
+    if not curves:
+        return False
+    tasks = [t for t in _tasks(rows) if any(k[0] == t for k in curves)]
+    plt, fig, axes = _grid(len(tasks))
+    for ax, task in zip(axes, tasks):
+        for (t, profile, budget), by_samples in sorted(curves.items()):
+            if t != task:
+                continue
+            s = sorted(by_samples)
+            mean = np.array([np.mean(by_samples[k]) for k in s])
+            std = np.array([np.std(by_samples[k]) for k in s])
+            ax.errorbar(s, mean, yerr=std, marker="o", capsize=3, label=f"{profile}, budget {budget}")
+            ax.set_xticks(s)
+        ax.set_title(task.capitalize())
+        ax.set_xlabel("samples per reverse step")
+        ax.set_ylabel("normalised improvement")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("D-Cubed: number of samples (mean ± std over runs)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def plot_pair(rows, methods: tuple[str, ...], title: str, path) -> bool:
+    """Methods that differ in one ingredient, side by side per task (mean +- std over runs), at the setting
+    (profile, budget, samples) they share with the most rows. Drawn when they share a setting and a task."""
+    settings = [{_setting(r) for r in rows if r["method"] == m} for m in methods]
+    shared = set.intersection(*settings)
+    if not shared:
+        return False
+    setting = max(sorted(shared), key=lambda s: sum(_setting(r) == s and r["method"] in methods for r in rows))
+    rows = [r for r in rows if r["method"] in methods and _setting(r) == setting]
+    tasks = [t for t in _tasks(rows) if all(any(r["method"] == m and r["task"] == t for r in rows) for m in methods)]
+    if not tasks:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(max(5.5, 0.8 * len(tasks) * len(methods) + 2.5), 4.0))
+    width = 0.8 / len(methods)
+    x = np.arange(len(tasks))
+    for i, m in enumerate(methods):
+        v = [[r["normalised_improvement"] for r in rows if r["method"] == m and r["task"] == t] for t in tasks]
+        ax.bar(x + (i - (len(methods) - 1) / 2) * width, [np.mean(a) for a in v], width,
+               yerr=[np.std(a) for a in v], capsize=3, label=f"{m} (n={sum(map(len, v))})")
+    ax.set_xticks(x, [t.capitalize() for t in tasks])
+    ax.set_ylabel("normalised improvement")
+    ax.set_title(f"{title}\n({_describe(setting)}; mean ± std over runs)", fontsize=10)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+@lru_cache(maxsize=None)
+def initial_in_loop_cost(task: str, goal: int, profile: str) -> float:
+    """In-loop cost of the task's initial state to goal `goal`, scored as the optimisers score candidates
+    (Problem.d0_in_loop, without starting a simulator). The rows keep only best-so-far costs; the improvement
+    curve needs the cost before the first step."""
+    from ..sim.goals import load_goal
+    from ..sim.tasks import build_scene, get_task
+    from .cost import ShapeCost
+
+    particles = np.asarray(build_scene(get_task(task), profile).particles, dtype=np.float32)
+    return float(ShapeCost(load_goal(task, goal, profile), len(particles), profile).in_loop(particles)[0])
+
+
+def step_curves(rows) -> dict[tuple[str, str], np.ndarray]:
+    """{(label, task): mean over runs of max(0, 1 - best-so-far in-loop cost / initial in-loop cost) at each
+    optimisation step (the i-th curve entry)} for the diffusion methods. Where runs have different numbers of
+    steps, step i averages the runs that reached it."""
+    out = {}
+    for label, group in labelled(rows).items():
+        if group[0]["method"] not in DIFFUSION_METHODS:
+            continue
+        for task in _tasks(group):
+            curves = []
+            for r in group:
+                if r["task"] == task and r["curve"]:
+                    initial = initial_in_loop_cost(task, r["goal"], r["profile"])
+                    curves.append([max(0.0, 1.0 - cost / initial) for _, cost in r["curve"]])
+            if curves:
+                steps = max(map(len, curves))
+                out[(label, task)] = np.array([np.mean([c[i] for c in curves if len(c) > i]) for i in range(steps)])
+    return out
+
+
+def plot_steps(rows, path) -> bool:
+    """Improvement of the best-so-far in-loop cost against the optimisation step, one panel per task, one line
+    per diffusion method. Drawn when there are rows of a diffusion method."""
+    curves = step_curves(rows)
+    if not curves:
+        return False
+    from matplotlib.ticker import MaxNLocator
+
+    tasks = [t for t in _tasks(rows) if any(k[1] == t for k in curves)]
+    plt, fig, axes = _grid(len(tasks))
+    for ax, task in zip(axes, tasks):
+        for (label, t), c in curves.items():
+            if t == task:
+                ax.plot(np.arange(1, len(c) + 1), c, marker=".", label=label)
+        ax.set_title(task.capitalize())
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_xlabel("optimisation step")
+        ax.set_ylabel("improvement of the in-loop cost")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("Improvement over the diffusion steps: max(0, 1 - best cost so far / initial cost), mean over runs")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def write_report(rows, out="docs/eval", reps: int = 5000, log=print) -> list[Path]:
+    """Draw every figure the rows support into `out` and write report.md (IQM section + figure list);
+    returns the paths written."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [r for r in rows if r.get("normalised_improvement") is not None]
+    written, md = [], ["# Evaluation report", "",
+                       f"Drawn by `dcubed eval` (or `dcubed eval --report-only`) from {len(rows)} result rows.", ""]
+    if not rows:
+        md.append("No results yet.")
+    else:
+        estimates = iqm_estimates(rows, reps=reps)
+        plot_iqm(estimates, out / "iqm.png")
+        written.append(out / "iqm.png")
+        md += [iqm_markdown(estimates, reps), "![IQM](iqm.png)", "", "## Ablations and curves", ""]
+        figures = [
+            ("ablation_samples.png", "number of samples", "dcubed rows at two or more sample counts in one task",
+             lambda p: plot_samples(rows, p)),
+            ("ablation_skills.png", "with/without skills", "dcubed and dcubed_raw rows at a shared setting",
+             lambda p: plot_pair(rows, ("dcubed", "dcubed_raw"), "Skills: latent skills vs raw actions", p)),
+            ("ablation_grad.png", "with/without gradient guidance", "dcubed and dcubed_grad rows at a shared setting",
+             lambda p: plot_pair(rows, ("dcubed", "dcubed_grad"), "Extra gradient guidance", p)),
+            ("improvement_steps.png", "improvement over the diffusion steps", "rows of a diffusion method",
+             lambda p: plot_steps(rows, p)),
+        ]
+        for name, what, needs, draw in figures:
+            if draw(out / name):
+                written.append(out / name)
+                md += [f"- {what}: [{name}]({name})", "", f"  ![{what}]({name})", ""]
+            else:
+                (out / name).unlink(missing_ok=True)  # a figure of rows that are gone would mislead
+                md += [f"- {what}: not drawn (needs {needs})", ""]
+    (out / "report.md").write_text("\n".join(md).rstrip() + "\n")
+    written.append(out / "report.md")
+    log(f"report: {', '.join(str(p) for p in written)}")
+    return written
