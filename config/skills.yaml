@@ -26,6 +26,10 @@ common:
     dropout: 0.0
     skip: true                 # G = sqrt(abar) z_i + sqrt(1 - abar) F: still an x0 prediction (ldm.py)
     loss_weight: snr+1         # x0 loss weighted by 1 / (1 - abar_i); "uniform" is the paper's plain x0 loss
+  raw_ldm:                     # the "without skills" ablation (dcubed_ros/skills/raw_diffusion.py): the LDM
+                               # over raw actions; every setting not given here is the `ldm` section's (the
+                               # same schedule, 200 steps, and network sizes), so the ablation differs in the space
+    chunk: 10                  # env steps per token: 15 tokens of 10 x 22 = 220 numbers
 
 quick:
   vae:
@@ -48,6 +52,17 @@ quick:
     weight_decay: 0.0
     log_every: 50
     save_every: 500
+  raw_ldm:
+    skip: false                # tokens (220) wider than the embedding (64): the skip form cannot denoise the
+                               # directions outside the head's range (raw_diffusion.py), so predict x0 directly
+    loss_weight: uniform       # ... with the paper's plain x0 loss (SNR+1 weighting belongs to the skip form)
+  raw_ldm_train:               # as ldm_train, fewer steps: about 10 minutes on the 2-core CPU
+    steps: 6000
+    batch_size: 128
+    lr: 5.0e-4
+    weight_decay: 0.0
+    log_every: 50
+    save_every: 500
 
 paper:
   vae:
@@ -64,6 +79,13 @@ paper:
     n_head: 4
     n_embd: 312
   ldm_train:
+    steps: 100000
+    batch_size: 256
+    lr: 1.0e-4
+    weight_decay: 0.0
+    log_every: 200
+    save_every: 5000
+  raw_ldm_train:
     steps: 100000
     batch_size: 256
     lr: 1.0e-4

@@ -207,9 +207,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=cmd_goals)
 
-    p = sub.add_parser("train", help="train the skill VAE or the latent diffusion model",
-                       description="Train the skill VAE or the LDM on the play dataset (progress bar, loss curve PNG, "
-                                   "resumable checkpoints).")
+    p = sub.add_parser("train", help="train the skill VAE, the latent diffusion model, or the raw-action one",
+                       description="Train the skill VAE, the LDM over skill latents, or the diffusion model over raw "
+                                   "actions (raw-ldm: the 'without skills' ablation) on the play dataset (progress "
+                                   "bar, loss curve PNG, resumable checkpoints).")
     from .skills.train import add_arguments, run_args
 
     add_arguments(p)

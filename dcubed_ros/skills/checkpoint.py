@@ -1,11 +1,12 @@
-"""Skill checkpoints: one torch file per model (vae.pt, ldm.pt) holding everything needed to rebuild it,
-check it, and resume its training.
+"""Skill checkpoints: one torch file per model (vae.pt, ldm.pt, raw_ldm.pt) holding everything needed to
+rebuild it, check it, and resume its training.
 
 Contents (plain types and tensors only, so they load with `torch.load(weights_only=True)`):
-format/version, kind ("vae" or "ldm"), profile, model config, training config, dataset hash and size,
-model state, optimiser state, step, RNG state, loss history, and per-kind extras (the LDM records the hash
-of the VAE whose latents it was trained on). Writes are atomic (temporary file, then rename), so an
-interrupted save never leaves a half-written checkpoint behind.
+format/version, kind ("vae", "ldm", or "raw_ldm": the diffusion model over raw actions), profile, model
+config, training config, dataset hash and size, model state, optimiser state, step, RNG state, loss
+history, and per-kind extras (the LDM records the hash of the VAE whose latents it was trained on, the
+raw-action model its token layout). Writes are atomic (temporary file, then rename), so an interrupted
+save never leaves a half-written checkpoint behind.
 """
 from __future__ import annotations
 
@@ -17,7 +18,8 @@ import torch
 
 FORMAT = "dcubed_ros.skills"
 VERSION = 1
-KINDS = ("vae", "ldm")
+KINDS = ("vae", "ldm", "raw_ldm")
+TRAIN_TARGET = {"vae": "vae", "ldm": "ldm", "raw_ldm": "raw-ldm"}  # kind -> `dcubed train <target>`
 
 
 class CheckpointError(RuntimeError):
@@ -53,7 +55,7 @@ def load(path, kind: str, profile: str | None = None, map_location="cpu") -> dic
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{kind} checkpoint {path} does not exist"
-                              + (f" (train one with: dcubed train {kind} --profile {profile or 'quick'}"
+                              + (f" (train one with: dcubed train {TRAIN_TARGET[kind]} --profile {profile or 'quick'}"
                                  f" --out {path.parent})" if kind in KINDS else ""))
     try:
         data = torch.load(path, map_location=map_location, weights_only=True)

@@ -7,6 +7,10 @@
 
 Latents passed around are *normalised* (the LDM's units); `decode` unnormalises them before the VAE
 decoder. A dual-hand task draws one skill trajectory per hand and concatenates the decoded actions.
+
+`TrajectoryDiffusion` is the part a sampler uses of any diffusion model over 15-token trajectories; `Skills`
+(tokens = skill latents) and `raw_diffusion.RawActions` (tokens = 10 raw actions, the "without skills"
+ablation) both are one.
 """
 from __future__ import annotations
 
@@ -20,11 +24,20 @@ from .settings import shipped_dir
 from .vae import SkillVAE, VAEConfig
 
 
-class Skills:
-    def __init__(self, vae: SkillVAE, ldm: LatentDiffusion, profile: str, files: tuple = ()):
-        self.vae, self.ldm, self.profile, self.files = vae.eval(), ldm.eval(), profile, files
-        for p in list(vae.parameters()) + list(ldm.parameters()):
-            p.requires_grad_(False)
+class TrajectoryDiffusion:
+    """What a sampler (D-Cubed, the baselines over latents) uses of a trained diffusion model over 15-token
+    trajectories, whatever the tokens are: `ldm` (its schedule and denoiser), prior, posterior, sample, and
+    the sizes. Subclasses say what a token is: `decode` / `encode` and `horizon`."""
+
+    def __init__(self, ldm: LatentDiffusion, profile: str, files: tuple = ()):
+        self.ldm, self.profile, self.files = ldm.eval(), profile, files
+        for m in self._models():
+            m.eval()
+            for p in m.parameters():
+                p.requires_grad_(False)
+
+    def _models(self) -> list:
+        return [self.ldm]
 
     @property
     def device(self):
@@ -40,17 +53,16 @@ class Skills:
 
     @property
     def horizon(self) -> int:
-        """Env steps of one skill trajectory (15 x 10 = 150)."""
-        return self.n_latents * self.vae.cfg.horizon
+        raise NotImplementedError
 
     @property
     def n_steps(self) -> int:
         """Diffusion steps N; the reverse process runs i = N-1 .. 0."""
         return self.ldm.n_steps
 
-    def to(self, device) -> "Skills":
-        self.vae.to(device)
-        self.ldm.to(device)
+    def to(self, device):
+        for m in self._models():
+            m.to(device)
         return self
 
     def prior(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -61,6 +73,31 @@ class Skills:
         """(mean, variance, predicted z_0) of p(z_{i-1} | z_i); see LatentDiffusion.posterior."""
         return self.ldm.posterior(z_i, i, clip)
 
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def encode(self, actions: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def sample(self, n: int, generator: torch.Generator | None = None, clip: float | None = None) -> torch.Tensor:
+        """Unguided samples: normalised trajectories (n, 15, Z) by ancestral DDPM sampling."""
+        return self.ldm.sample(n, generator, clip)
+
+
+class Skills(TrajectoryDiffusion):
+    def __init__(self, vae: SkillVAE, ldm: LatentDiffusion, profile: str, files: tuple = ()):
+        self.vae = vae
+        super().__init__(ldm, profile, files)
+
+    def _models(self) -> list:
+        return [self.vae, self.ldm]
+
+    @property
+    def horizon(self) -> int:
+        """Env steps of one skill trajectory (15 x 10 = 150)."""
+        return self.n_latents * self.vae.cfg.horizon
+
     @torch.no_grad()
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """Normalised skill trajectories (B, 15, Z) -> actions (B, 150, 22) in [-1, 1]."""
@@ -70,11 +107,6 @@ class Skills:
     def encode(self, actions: torch.Tensor) -> torch.Tensor:
         """Actions (B, 150, 22) -> normalised skill trajectories (B, 15, Z) (latent means)."""
         return self.ldm.normalise(self.vae.encode_trajectory(actions))
-
-    @torch.no_grad()
-    def sample(self, n: int, generator: torch.Generator | None = None, clip: float | None = None) -> torch.Tensor:
-        """Unguided samples: normalised skill trajectories (n, 15, Z) by ancestral DDPM sampling."""
-        return self.ldm.sample(n, generator, clip)
 
 
 def load_skills(profile: str = "quick", directory=None, device="cpu") -> Skills:

@@ -1,14 +1,19 @@
-"""Training of the skill VAE and the latent diffusion model: `dcubed train vae|ldm --profile quick|paper`.
+"""Training of the skill VAE and the diffusion models: `dcubed train vae|ldm|raw-ldm --profile quick|paper`.
 
     python -m dcubed_ros.skills.train vae --profile quick --out runs/skills/quick
     python -m dcubed_ros.skills.train ldm --profile quick --out runs/skills/quick    # uses <out>/vae.pt
+    python -m dcubed_ros.skills.train raw-ldm --profile quick --out runs/skills/quick  # no VAE: raw actions
+
+`raw-ldm` is the "without skills" ablation (raw_diffusion.py): the LDM's network and schedule over 15
+tokens of 10 raw actions each, written to <out>/raw_ldm.pt.
 
 Data: the synthetic play dataset of the profile (config/skills.yaml, `data`) unless `--data` names play
 datasets (.npz written by PlayData.save, or MCAP logs with /leap_hand/joint_states). The last episodes
 are held out (`holdout_fraction`) and give the validation curves.
 
-Each run writes <out>/<kind>.pt (model, config, profile, dataset hash, optimiser and RNG state, loss
-history; rewritten every `save_every` steps and at the end, atomically) and <out>/<kind>_loss.png.
+Each run writes <out>/<kind>.pt (kind vae, ldm or raw_ldm: model, config, profile, dataset hash, optimiser
+and RNG state, loss history; rewritten every `save_every` steps and at the end, atomically) and
+<out>/<kind>_loss.png.
 `--resume` continues a run from <out>/<kind>.pt up to the step count (the same profile, model settings and
 data are required). Works on CPU or CUDA (`--device`).
 """
@@ -25,6 +30,7 @@ import torch
 from . import checkpoint as ckpt
 from .ldm import LatentDiffusion, LDMConfig
 from .play_data import PlayData, generate
+from .raw_diffusion import action_stats, build_raw_ldm, set_action_stats, to_tokens
 from .settings import skills_profile
 from .vae import SkillVAE, VAEConfig
 
@@ -317,12 +323,59 @@ def train_ldm(args) -> Path:
     return run.path
 
 
+def train_raw_ldm(args) -> Path:
+    """The diffusion model over raw action trajectories (the "without skills" ablation; raw_diffusion.py)."""
+    cfg = skills_profile(args.profile)
+    torch.manual_seed(args.seed)
+    data = load_play_data(cfg, args.data)
+    train, held = split_data(cfg, data)
+    model = build_raw_ldm(cfg)
+    T, A = cfg["trajectory_steps"], cfg["action_dim"]
+    chunk = model.cfg.latent_dim // A
+    mean, std = action_stats(train)
+    set_action_stats(model, mean, std)
+    tcfg = _train_config(cfg, "raw_ldm", args)
+    run = Run("raw_ldm", args, cfg, model, tcfg, _dataset_info(data), {"chunk": chunk, "action_dim": A})
+    dev = run.device
+    acts = (torch.from_numpy(train.actions).to(dev) - model.latent_mean[:A]) / model.latent_std[:A]  # normalised
+    starts = torch.from_numpy(train.window_starts(T)).to(dev)
+    zv = model.normalise(to_tokens(torch.from_numpy(held.windows(T, stride=cfg["skill_horizon"])).to(dev), chunk))
+    if len(starts) == 0 or len(zv) == 0:
+        raise ValueError(f"play data has no {T}-step window inside one episode (training or held out)")
+    print(f"play data: {data.n_steps} steps; {len(starts)} training and {len(zv)} held-out action trajectories of "
+          f"{model.cfg.n_tokens} tokens of {chunk} x {A}; raw-action LDM {model.n_params():,} parameters")
+    offs = torch.arange(T, device=dev)
+    vgen = torch.Generator(device=dev).manual_seed(1234)
+    vi = torch.randint(0, model.n_steps, (len(zv),), device=dev, generator=vgen)
+    vnoise = torch.randn(zv.shape, device=dev, generator=vgen)
+    small = torch.full((len(zv),), 10, device=dev, dtype=torch.long)
+
+    def step():
+        idx = starts[torch.randint(0, len(starts), (tcfg["batch_size"],), device=dev, generator=run.gen)]
+        return model.loss(to_tokens(acts[idx[:, None] + offs], chunk), generator=run.gen)
+
+    def validate():
+        x0 = model.predict_x0(model.q_sample(zv, vi, vnoise), vi)
+        x0s = model.predict_x0(model.q_sample(zv, small, vnoise), small)
+        return {"val_mse": ((x0 - zv) ** 2).mean().item(), "val_mse_i10": ((x0s - zv) ** 2).mean().item()}
+
+    run.loop(step, validate)
+    return run.path
+
+
+TRAININGS = {"vae": train_vae, "ldm": train_ldm, "raw-ldm": train_raw_ldm}
+
+
 # ---------------------------------------------------------------------------------------------- command
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    p.add_argument("model", choices=["vae", "ldm"], help="which model: the skill VAE, or the LDM (needs a VAE)")
+    p.add_argument("model", choices=list(TRAININGS), help=(
+        "which model: vae (the skill VAE), ldm (the latent diffusion model over its skill latents; needs a "
+        "VAE), or raw-ldm (the same diffusion model over raw action trajectories, 15 tokens of 10 actions, "
+        "for the 'without skills' ablation; no VAE; writes raw_ldm.pt)"))
     p.add_argument("--profile", default="quick", choices=["quick", "paper"],
                    help="model and training sizes from config/skills.yaml (default: quick)")
-    p.add_argument("--out", help="output folder for <model>.pt and <model>_loss.png (default: runs/skills/<profile>)")
+    p.add_argument("--out", help="output folder for <model>.pt and <model>_loss.png (raw-ldm: raw_ldm.pt, "
+                                 "raw_ldm_loss.png; default: runs/skills/<profile>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out up to the step count")
     p.add_argument("--data", action="append", metavar="FILE",
                    help="play data: a .npz dataset or an MCAP log (repeatable); default: the synthetic generator")
@@ -338,7 +391,8 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 def build_parser(prog: str = "dcubed train") -> argparse.ArgumentParser:
     return add_arguments(argparse.ArgumentParser(prog=prog, description=(
-        "Train the skill VAE or the latent diffusion model on the play dataset; writes <model>.pt and "
+        "Train the skill VAE, the latent diffusion model over its skills, or the diffusion model over raw "
+        "actions (raw-ldm, the 'without skills' ablation) on the play dataset; writes <model>.pt and "
         "<model>_loss.png to --out, resumable with --resume.")))
 
 
@@ -348,7 +402,7 @@ def run_args(args) -> int:
     if args.out is None:
         args.out = str(Path("runs") / "skills" / args.profile)
     try:
-        (train_vae if args.model == "vae" else train_ldm)(args)
+        TRAININGS[args.model](args)
     except (ckpt.CheckpointError, FileNotFoundError, ValueError) as e:
         print(f"dcubed train {args.model}: {e}", file=sys.stderr)
         return 2
