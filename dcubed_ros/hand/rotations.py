@@ -30,3 +30,21 @@ def euler_to_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
     """Static-axis x-y-z Euler angles (transforms3d's default 'sxyz') to a rotation matrix."""
     return (axis_angle_to_matrix(np.array([0, 0, rz])) @ axis_angle_to_matrix(np.array([0, ry, 0]))
             @ axis_angle_to_matrix(np.array([rx, 0, 0])))
+
+
+def axis_angle_to_matrix_torch(aa):
+    """Rodrigues' formula in torch, differentiable everywhere including at the zero rotation (where the
+    textbook form divides by the angle): sin(t)/t and (1 - cos t)/t^2 switch to their series near 0."""
+    import torch
+
+    theta2 = (aa * aa).sum(-1, keepdim=True)[..., None]  # (..., 1, 1)
+    small = theta2 < 1e-8
+    theta = torch.sqrt(torch.where(small, torch.ones_like(theta2), theta2))
+    a = torch.where(small, 1.0 - theta2 / 6.0, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24.0, (1.0 - torch.cos(theta)) / (theta * theta))
+    x, y, z = aa[..., 0], aa[..., 1], aa[..., 2]
+    zero = torch.zeros_like(x)
+    K = torch.stack([torch.stack([zero, -z, y], -1), torch.stack([z, zero, -x], -1),
+                     torch.stack([-y, x, zero], -1)], -2)
+    eye = torch.eye(3, dtype=aa.dtype, device=aa.device)
+    return eye + a * K + b * (K @ K)

@@ -18,9 +18,9 @@ so the primitive's velocity at a node is exact for rigid motion: (T_{k+1} T_k^{-
 import numpy as np
 import taichi as ti
 
+from .contact import bspline_weights, primitive_contact, primitive_reach, walls
+from .material import corotated_stress, lame_parameters, von_mises
 from .svd3 import svd3
-
-from ..hand.collision import CAPSULE  # the primitive kinds are the hand model's
 
 
 @ti.data_oriented
@@ -101,21 +101,16 @@ class MPMBatch:
         self.gravity.from_numpy(np.ascontiguousarray(g))
 
     def set_material(self, youngs_modulus, poisson_ratio, yield_stress):
-        E = np.broadcast_to(np.asarray(youngs_modulus, dtype=np.float64), (self.B,))
-        nu = np.broadcast_to(np.asarray(poisson_ratio, dtype=np.float64), (self.B,))
-        ys = np.broadcast_to(np.asarray(yield_stress, dtype=np.float64), (self.B,))
-        self.mu.from_numpy((E / (2 * (1 + nu))).astype(np.float32))
-        self.lam.from_numpy((E * nu / ((1 + nu) * (1 - 2 * nu))).astype(np.float32))
-        self.yield_stress.from_numpy(ys.astype(np.float32))
+        mu, lam = lame_parameters(youngs_modulus, poisson_ratio)
+        for field, value in ((self.mu, mu), (self.lam, lam), (self.yield_stress, yield_stress)):
+            field.from_numpy(np.broadcast_to(np.asarray(value, np.float32), (self.B,)).copy())
 
     def set_primitive_geometry(self, kinds, sizes, friction):
         kinds = np.zeros(self.P, np.int32) if len(kinds) == 0 else np.asarray(kinds, np.int32)
         sizes = np.zeros((self.P, 3), np.float32) if len(sizes) == 0 else np.asarray(sizes, np.float32)
         self.prim_kind.from_numpy(kinds)
         self.prim_size.from_numpy(sizes)
-        extent = np.where(kinds == CAPSULE, sizes[:, 0] + sizes[:, 1], np.linalg.norm(sizes, axis=1))
-        reach = extent + self.contact_margin + np.log(10.0) / self.softness  # influence > 0.1 ends here
-        self.prim_reach.from_numpy((reach ** 2).astype(np.float32))
+        self.prim_reach.from_numpy(primitive_reach(kinds, sizes, self.contact_margin, self.softness))
         self.prim_mu.from_numpy(np.broadcast_to(np.asarray(friction, np.float32), (self.P,)).copy())
 
     def set_primitive_poses(self, R: np.ndarray, t: np.ndarray):
@@ -150,35 +145,6 @@ class MPMBatch:
             getattr(self, name).from_numpy(arr)
 
     # ------------------------------------------------------------------ physics
-    @ti.func
-    def primitive_sdf(self, kind, size, q):
-        """Signed distance and outward normal of a primitive at local point q."""
-        d = 0.0
-        n = ti.Vector([0.0, 1.0, 0.0])
-        if kind == CAPSULE:  # segment along local y from -size[1] to size[1], radius size[0]
-            c = ti.Vector([0.0, ti.math.clamp(q[1], -size[1], size[1]), 0.0])
-            r = q - c
-            rn = r.norm(1e-12)
-            d = rn - size[0]
-            n = r / rn
-        else:  # box with half extents `size`
-            qa = ti.abs(q) - size
-            outside = ti.max(qa, 0.0)
-            on = outside.norm(1e-12)
-            inside = ti.min(ti.max(qa[0], ti.max(qa[1], qa[2])), 0.0)
-            d = on + inside
-            if on > 1e-9:
-                n = outside / on * ti.math.sign(q)
-            else:  # inside: normal of the nearest face
-                axis = 0
-                if qa[1] > qa[axis]:
-                    axis = 1
-                if qa[2] > qa[axis]:
-                    axis = 2
-                n = ti.Vector([0.0, 0.0, 0.0])
-                n[axis] = 1.0 if q[axis] >= 0 else -1.0
-        return d, n
-
     def clear_grid(self):
         self.grid_blocks.deactivate_all()
 
@@ -189,22 +155,14 @@ class MPMBatch:
         F = (ti.Matrix.identity(ti.f32, 3) + self.dt * C) @ self.F[b, p]
         U, sig, V = svd3(F, self.svd_V[b, p])
         self.svd_V[b, p] = V
-        eps = ti.log(ti.max(sig, self.min_sigma))
-        eps_hat = eps - eps.sum() / 3.0
-        eps_hat_norm = eps_hat.norm(1e-12)
         mu, lam = self.mu[b], self.lam[b]
-        dgamma = eps_hat_norm - self.yield_stress[b] / (2.0 * mu)
-        sig_new = ti.max(sig, self.min_sigma)
-        if dgamma > 0 or sig.min() < self.min_sigma:  # plastic flow (or a clamped singular value): project F
-            if dgamma > 0:
-                eps -= dgamma / eps_hat_norm * eps_hat
-            sig_new = ti.exp(eps)
+        sig_new, project = von_mises(sig, mu, self.yield_stress[b], self.min_sigma)
+        if project:  # plastic flow (or a clamped singular value): rebuild F from the projected singular values
             F = U @ ti.Matrix([[sig_new[0], 0.0, 0.0], [0.0, sig_new[1], 0.0], [0.0, 0.0, sig_new[2]]]) @ V.transpose()
         self.F[b, p] = F
         J = sig_new[0] * sig_new[1] * sig_new[2]
         R = U @ V.transpose()
-        stress = 2.0 * mu * (F - R) @ F.transpose() + ti.Matrix.identity(ti.f32, 3) * lam * J * (J - 1.0)
-        stress = (-self.dt * self.p_vol * 4.0 * self.inv_dx * self.inv_dx) * stress
+        stress = corotated_stress(F, R, J, mu, lam, -self.dt * self.p_vol * 4.0 * self.inv_dx * self.inv_dx)
         self.affine[b, p] = stress + self.p_mass * C
 
     @ti.kernel
@@ -217,16 +175,13 @@ class MPMBatch:
         ti.loop_config(serialize=self.serial_scatter)
         for I in range(self.B * self.N):
             b, p = I // self.N, I % self.N
-            Xp = self.x[b, p] * self.inv_dx
-            base = ti.cast(Xp - 0.5, ti.i32)
-            fx = Xp - ti.cast(base, ti.f32)
-            w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
+            base, fx, w = bspline_weights(self.x[b, p], self.inv_dx)
             # momentum at node (base + offset) is mv + affine @ (offset - fx) dx; split off the part that does
             # not depend on the (compile-time) offset so each of the 27 nodes costs a few adds
             affine = self.affine[b, p] * self.dx
             mv0 = self.p_mass * self.v[b, p] - affine @ fx
             for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
-                weight = w[i][0] * w[j][1] * w[k][2]
+                weight = w[i, 0] * w[j, 1] * w[k, 2]
                 mom = mv0 + affine[:, 0] * i + affine[:, 1] * j + affine[:, 2] * k
                 self.grid_v[b, base[0] + i, base[1] + j, base[2] + k] += weight * mom
                 self.grid_m[b, base[0] + i, base[1] + j, base[2] + k] += weight * self.p_mass
@@ -243,32 +198,10 @@ class MPMBatch:
                     t0 = self.prim_t[s, b, pi]
                     if (xg - t0).norm_sqr() > self.prim_reach[pi]:
                         continue  # cheap bounding-sphere test: most nodes are far from most primitives
-                    R0 = self.prim_R[s, b, pi]
-                    q = R0.transpose() @ (xg - t0)
-                    d, n_local = self.primitive_sdf(self.prim_kind[pi], self.prim_size[pi], q)
-                    d -= self.contact_margin  # nodes this close already move with the surface (see __init__)
-                    influence = ti.min(ti.exp(-d * self.softness), 1.0)
-                    if d <= 0 or influence > 0.1:
-                        x_next = self.prim_R[s + 1, b, pi] @ q + self.prim_t[s + 1, b, pi]
-                        bv = (x_next - xg) / self.dt
-                        normal = R0 @ n_local
-                        rel = v - bv
-                        rel_n = rel.dot(normal)
-                        new_rel = rel
-                        if rel_n < 0:  # approaching the surface: drop the normal part, apply friction
-                            tang = rel - rel_n * normal
-                            tang_norm = tang.norm(1e-12)
-                            new_rel = tang * ti.max(1.0 + self.prim_mu[pi] * rel_n / tang_norm, 0.0)
-                        v = bv + rel * (1.0 - influence) + new_rel * influence
-                I = ti.Vector([i, j, k])
-                for d in ti.static(range(3)):
-                    if I[d] < self.bound and v[d] < 0:
-                        if d == 1 and self.ground_friction >= 99.0:
-                            v = ti.Vector([0.0, 0.0, 0.0])
-                        else:
-                            v[d] = 0.0
-                    if I[d] > self.n_grid - self.bound and v[d] > 0:
-                        v[d] = 0.0
+                    v = primitive_contact(v, xg, self.prim_R[s, b, pi], t0, self.prim_R[s + 1, b, pi],
+                                          self.prim_t[s + 1, b, pi], self.prim_kind[pi], self.prim_size[pi],
+                                          self.prim_mu[pi], self.softness, self.contact_margin, self.dt)
+                v = walls(v, ti.Vector([i, j, k]), self.bound, self.n_grid, self.ground_friction >= 99.0)
                 self.grid_v[b, i, j, k] = v
 
     @ti.kernel
@@ -276,15 +209,12 @@ class MPMBatch:
         lo = self.bound * self.dx
         hi = 1.0 - self.bound * self.dx
         for b, p in self.x:
-            Xp = self.x[b, p] * self.inv_dx
-            base = ti.cast(Xp - 0.5, ti.i32)
-            fx = Xp - ti.cast(base, ti.f32)
-            w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2]
+            base, fx, w = bspline_weights(self.x[b, p], self.inv_dx)
             new_v = ti.Vector.zero(ti.f32, 3)
             new_C = ti.Matrix.zero(ti.f32, 3, 3)
             # C = 4/dx sum_n w_n v_n (offset_n - fx)^T, accumulated as sum w v offset^T - new_v fx^T
             for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
-                wv = w[i][0] * w[j][1] * w[k][2] * self.grid_v[b, base[0] + i, base[1] + j, base[2] + k]
+                wv = w[i, 0] * w[j, 1] * w[k, 2] * self.grid_v[b, base[0] + i, base[1] + j, base[2] + k]
                 new_v += wv
                 new_C += ti.Matrix.cols([wv * i, wv * j, wv * k])
             new_C = 4.0 * self.inv_dx * (new_C - new_v.outer_product(fx))
