@@ -48,6 +48,25 @@ quick:
       min_truncation: 1
       temperature: 0.1
       budget: 90
+    dcubed_raw:                # ablation: the same sampler over a diffusion model of raw actions (no skills)
+      samples: 8
+      reverse_steps: 10
+    dcubed_grad:               # ablation: D-Cubed plus gradient guidance of the sample centre (second half)
+      samples: 8
+      reverse_steps: 10
+      guidance_scale: 1.0e-4
+      guide_fraction: 0.5
+    ldm_guidance:              # the skill LDM with classifier guidance through the differentiable simulator
+      samples: 0               # 0: as many as the budget allows (B x (guided steps + 1) rollouts)
+      reverse_steps: 10
+      guidance_scale: 1.0e-4   # the paper's gamma, in the second half of the reverse process
+      guide_fraction: 0.5
+      budget: 90
+    grad_opt:                  # Adam on the actions through the differentiable simulator (PlasticineLab)
+      samples: 1
+      lr: 0.1
+      init_scale: 1.0e-4
+      budget: 90               # one forward + backward pass counts as one rollout
   sim:
     n_grid: 48                 # fingers (radius 0.022 at hand scale 2) stay ~2 cells thick
     bound: 3                   # wall thickness in grid cells (slip walls, sticky floor); floor at 3/48
@@ -79,6 +98,25 @@ paper:
       min_truncation: 1
       temperature: 0.1
       budget: 850
+    dcubed_raw:                # ablation: the same sampler over a diffusion model of raw actions (no skills)
+      samples: 16
+      reverse_steps: 50
+    dcubed_grad:               # ablation: D-Cubed plus gradient guidance of the sample centre (second half)
+      samples: 16
+      reverse_steps: 50
+      guidance_scale: 1.0e-4
+      guide_fraction: 0.5
+    ldm_guidance:              # the skill LDM with classifier guidance through the differentiable simulator
+      samples: 0               # 0: as many as the budget allows (B x (guided steps + 1) rollouts)
+      reverse_steps: 50
+      guidance_scale: 1.0e-4   # the paper's gamma, in the second half of the reverse process
+      guide_fraction: 0.5
+      budget: 850
+    grad_opt:                  # Adam on the actions through the differentiable simulator (PlasticineLab)
+      samples: 1
+      lr: 0.1
+      init_scale: 1.0e-4
+      budget: 850              # one forward + backward pass counts as one rollout
   sim:
     n_grid: 64
     bound: 3                   # as DexDeform: floor at 3/64

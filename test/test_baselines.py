@@ -1,4 +1,4 @@
-"""The baselines (MPPI, skill-based MPPI, Diffusion-ES): each lowers the cost of a toy problem with a known
+"""The baselines (MPPI, skill-based MPPI, Diffusion-ES, the guided LDM, gradient trajectory optimisation): each lowers the cost of a toy problem with a known
 optimum, spends exactly its simulator budget and never more, and runs once on the real flip task."""
 from types import SimpleNamespace
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from dcubed_ros.optim.baselines import BASELINES, DiffusionES, DiffusionESConfig, MPPI, MPPIConfig, SkillMPPI, \
-    SkillMPPIConfig
+from dcubed_ros.optim.baselines import BASELINES, DiffusionES, DiffusionESConfig, GradOpt, GradOptConfig, LDMGuidance, \
+    LDMGuidanceConfig, MPPI, MPPIConfig, SkillMPPI, SkillMPPIConfig
 from dcubed_ros.optim.baselines.base import Budget, BudgetExceeded
 from dcubed_ros.optim.latents import latents_to_actions
 from dcubed_ros.optim.planning import METHODS, optimiser_settings
@@ -33,6 +33,16 @@ class ToyProblem:
         assert np.abs(actions).max() <= 1.0
         self.evaluations += len(actions)
         return self.cost(actions)
+
+
+class ToyDifferentiableProblem(ToyProblem):
+    """DifferentiableProblem's interface over the same quadratic: costs as a torch function of the actions."""
+
+    def costs(self, actions):
+        a = torch.as_tensor(actions, dtype=torch.float64)
+        assert a.shape == (self.n_envs, self.horizon, self.action_dim)
+        self.evaluations += len(a)
+        return ((a - torch.as_tensor(self.target)) ** 2).mean(dim=(-2, -1))
 
 
 @pytest.fixture(scope="module")
@@ -80,6 +90,32 @@ def test_diffusion_es_improves_on_its_initial_population(skills, skill_target):
     assert truncation[0] == 10 and truncation[-1] == 1 and truncation == sorted(truncation, reverse=True)
 
 
+def test_gradient_trajectory_optimisation_lowers_a_quadratic_and_spends_its_budget_exactly():
+    target = np.random.default_rng(0).uniform(-0.6, 0.6, (150, 16))
+    prob = ToyDifferentiableProblem(target, n_envs=1)
+    seen = []
+    res = GradOpt(prob, GradOptConfig(budget=20, lr=0.1)).run(progress=seen.append)
+    assert res.evaluations == prob.evaluations == 20 == len(seen)
+    assert res.cost < 0.1 * prob.d0_in_loop  # Adam at lr 0.1 closes most of the gap in 20 steps
+    assert np.abs(res.actions).max() <= 1.0 and res.cost == pytest.approx(prob.cost(res.actions))
+
+
+def test_classifier_guidance_lowers_the_cost_below_unguided_sampling(skills, skill_target):
+    """Same seed, same samples: the guided run ends closer to the target than the unguided one."""
+    costs = {}
+    for scale in (0.0, 100.0):
+        prob = ToyDifferentiableProblem(skill_target, n_envs=3)
+        cfg = LDMGuidanceConfig(samples=3, reverse_steps=8, guidance_scale=scale, budget=15)
+        res = LDMGuidance(prob, cfg, skills=skills).run()
+        assert res.evaluations == prob.evaluations == 3 * (4 + 1)  # 4 guided steps and the final samples
+        costs[scale] = res.cost
+    assert costs[100.0] < 0.8 * costs[0.0]
+    with pytest.raises(ValueError, match="exceed the budget"):
+        LDMGuidance(ToyDifferentiableProblem(skill_target, n_envs=3), LDMGuidanceConfig(samples=3, budget=10),
+                    skills=skills)
+    assert LDMGuidanceConfig(budget=30).batch_size() == 5  # B from the budget: 5 x (5 guided + 1) = 30
+
+
 @pytest.mark.parametrize("method", ["mppi", "skill_mppi", "diffusion_es"])
 def test_a_budget_overrun_is_impossible(method, skills):
     cfg_cls, cls, _ = BASELINES[method]
@@ -107,7 +143,7 @@ def test_the_planner_knows_every_baseline_and_its_profile_settings():
         assert method in METHODS
         for profile in ("quick", "paper"):
             cfg = cfg_cls(**optimiser_settings(method, profile))
-            assert cfg.budget >= cfg.samples
+            assert cfg.budget >= (cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples)
 
 
 @pytest.fixture(scope="module")
@@ -126,3 +162,25 @@ def test_one_iteration_on_the_flip_task(flip, skills, method, budget, extra):
     assert flip.evaluations - before == res.evaluations == budget
     assert res.actions.shape == (150, 16) and np.abs(res.actions).max() <= 1.0  # flip: fixed base, 16 joints
     assert np.isfinite(res.cost) and res.history[-1].best_cost == res.cost
+
+
+@pytest.mark.parametrize("method,budget", [("grad_opt", 2), ("ldm_guidance", 2)])
+def test_the_gradient_methods_run_on_the_flip_task(skills, method, budget):
+    """One real pass through the differentiable simulator: the best trajectory's recorded cost is what the
+    forward simulator gives it (the two programs agree)."""
+    from dcubed_ros.optim.problem import DifferentiableProblem
+
+    cfg_cls, cls, _ = BASELINES[method]
+    extra = {"reverse_steps": 2, "samples": 1} if method == "ldm_guidance" else {}
+    cfg = cfg_cls(budget=budget, **extra)
+    samples = cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples
+    dprob = DifferentiableProblem("flip", 2, "quick", n_envs=samples, arch="cpu")
+    check = Problem("flip", 2, "quick", n_envs=1, arch="cpu")
+    try:
+        res = cls(dprob, cfg, skills=skills).run()
+        assert res.evaluations == dprob.evaluations == budget
+        assert res.actions.shape == (150, 16) and np.abs(res.actions).max() <= 1.0
+        assert check.evaluate(res.actions[None])[0] == pytest.approx(res.cost, rel=1e-3)
+    finally:
+        dprob.close()
+        check.close()

@@ -33,15 +33,21 @@ def check_cloud(points, what: str = "goal") -> np.ndarray:
 
 def sinkhorn(x, y, blur: float = 1e-4, scaling: float = 0.5) -> np.ndarray:
     """Debiased Sinkhorn divergence (p = 1) between clouds x (B, N, 3) and y (B, M, 3) or (M, 3); returns (B,)."""
-    xt = torch.as_tensor(np.asarray(x, dtype=np.float32))
-    yt = torch.as_tensor(np.asarray(y, dtype=np.float32))
+    with torch.no_grad():
+        d = sinkhorn_torch(torch.as_tensor(np.asarray(x, dtype=np.float32)),
+                           torch.as_tensor(np.asarray(y, dtype=np.float32)), blur, scaling)
+    return d.numpy().astype(np.float64)
+
+
+def sinkhorn_torch(x: torch.Tensor, y: torch.Tensor, blur: float = 1e-4, scaling: float = 0.5) -> torch.Tensor:
+    """`sinkhorn` on torch tensors, differentiable in x (float32 inside, as the metric)."""
+    xt, yt = x.to(torch.float32), y.to(torch.float32)
     if xt.ndim == 2:
         xt = xt[None]
     if yt.ndim == 2:
         yt = yt[None].expand(xt.shape[0], -1, -1)
     loss = SamplesLoss("sinkhorn", p=1, blur=blur, scaling=scaling, backend="tensorized")
-    with torch.no_grad():
-        return loss(xt.contiguous(), yt.contiguous()).numpy().astype(np.float64)
+    return loss(xt.contiguous(), yt.contiguous())
 
 
 def normalised_improvement(d0, dT) -> np.ndarray:
@@ -75,3 +81,8 @@ class ShapeCost:
         if p.ndim == 2:
             p = p[None]
         return sinkhorn(p[:, self.particle_subset], self.goal_subset, self.loop_blur)
+
+    def in_loop_torch(self, particles: torch.Tensor) -> torch.Tensor:
+        """`in_loop` of particles (B, N, 3) as a differentiable torch function (the gradient methods' loss)."""
+        return sinkhorn_torch(particles[:, torch.as_tensor(self.particle_subset)], torch.as_tensor(self.goal_subset),
+                              self.loop_blur)

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .latents import latents_to_actions
+from .latents import latents_to_actions, latents_to_actions_torch
 
 
 @dataclass
@@ -35,6 +35,29 @@ class DCubedConfig:
     # known, it is a rolled-out trajectory), so by default the lowest-cost trajectory evaluated is returned.
     # False = exactly the paper's return value.
     return_best_evaluated: bool = True
+    # The ablation "with extra gradient guidance" (dcubed_grad): in the last `guide_fraction` of the reverse
+    # steps the centre of the next samples is mu_best - guidance_scale * d cost / d mu_best, through the
+    # decoder and the differentiable simulator (one gradient rollout per guided step). 0 = off (the paper).
+    # False: mu_best is always the latest predicted mean, whatever its cost (no selection); with B = 1 the
+    # sampler is then plain ancestral sampling of the LDM (a test checks it sample for sample).
+    select: bool = True
+    guidance_scale: float = 0.0
+    guide_fraction: float = 0.5
+
+    def guided(self, k: int, total: int) -> bool:
+        """Whether reverse step k of `total` (1-based) guides the samples of the next step."""
+        return self.guidance_scale > 0 and k < total and k > total - round(total * self.guide_fraction)
+
+    def rollouts(self, total: int) -> int:
+        """Rollouts of a run of `total` reverse steps: B + 1 each, plus one per guided step."""
+        return total * (self.samples + 1) + sum(self.guided(k, total) for k in range(1, total + 1))
+
+    def steps_for_budget(self, budget: int) -> int:
+        """The most reverse steps whose rollouts fit the budget (at least 1)."""
+        k = 1
+        while self.rollouts(k + 1) <= budget:
+            k += 1
+        return k
 
 
 @dataclass
@@ -81,9 +104,12 @@ class DCubed:
     """Optimise one task problem with the skills' LDM; `problem` scores B candidates at once and
     `mean_problem` (one environment) scores the predicted means."""
 
-    def __init__(self, skills, problem, mean_problem, cfg: DCubedConfig | None = None):
+    def __init__(self, skills, problem, mean_problem, cfg: DCubedConfig | None = None, grad_problem=None):
         self.skills, self.problem, self.mean_problem = skills, problem, mean_problem
         self.cfg = cfg or DCubedConfig()
+        self.grad_problem = grad_problem  # a one-environment DifferentiableProblem, for the guided ablation
+        if self.cfg.guidance_scale > 0 and grad_problem is None:
+            raise ValueError("gradient guidance (guidance_scale > 0) needs a differentiable problem")
         if problem.n_envs != self.cfg.samples:
             raise ValueError(f"problem simulates {problem.n_envs} candidates, D-Cubed samples {self.cfg.samples}")
         self.n_hands = problem.spec.n_hands
@@ -122,7 +148,7 @@ class DCubed:
             mu = self._unflat(c_x0 * x0 + c_xt * self._flat(z_best))
             cost_mu = float(self.mean_problem.evaluate(self.actions(mu))[0])
             evaluations += 1
-            if cost_mu < c_best:
+            if cost_mu < c_best or not cfg.select:
                 mu_best, c_best = mu, cost_mu
             for cand, c in ((z_best, float(np.min(costs))), (mu, cost_mu)):
                 if c < best_evaluated:
@@ -138,7 +164,20 @@ class DCubed:
                 cancelled = k < len(taus)
                 break
             noise = torch.randn(shape, generator=gen, device=sk.device)
-            z = mu_best + (var ** 0.5) * noise
+            centre = mu_best
+            if cfg.guided(k, len(taus)):
+                centre = self._guided(mu_best)
+                evaluations += 1
+            z = centre + (var ** 0.5) * noise
         if cfg.return_best_evaluated:
             return Result(self.actions(best_z)[0], best_evaluated, evaluations, history, cancelled)
         return Result(self.actions(mu_best)[0], c_best, evaluations, history, cancelled)
+
+    def _guided(self, mu: torch.Tensor) -> torch.Tensor:
+        """mu - gamma * d cost(decode(mu)) / d mu, through the decoder and the differentiable simulator."""
+        with torch.enable_grad():
+            zg = mu.detach().requires_grad_(True)
+            cost = self.grad_problem.costs(latents_to_actions_torch(self.skills, zg, self.fixed_base))
+            grad, = torch.autograd.grad(cost.sum(), zg)
+        return (zg - self.cfg.guidance_scale * grad).detach()
+

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import json
 import time
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -125,19 +127,42 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
         if ray:
             for row in ray_results(todo, run, arch, ray, workers, ray_gpus):
                 record(row)
-        elif workers <= 1:
-            for k in todo:
-                record(run(k, arch))
-        else:  # separate processes: each owns its own Taichi runtime
-            with ProcessPoolExecutor(max_workers=workers) as pool:
-                for fut in as_completed([pool.submit(run, k, arch) for k in todo]):
-                    record(fut.result())
+        else:
+            for row in isolated_results(todo, run, arch, workers, log):
+                record(row)
     (out / "table.md").write_text(table(rows))
     if report:
         from .report import write_report
 
         write_report(rows, out, log=log)
     return rows
+
+
+def isolated_results(todo, run, arch, workers: int, log=print, max_crashes: int = 2):
+    """Yield the rows of `todo`, each run in a fresh local process of its own (`workers` at a time).
+
+    A process per run keeps Taichi runtimes from piling up in one process (a long evaluation in one process
+    died of a heap corruption in the native library), and a run whose process crashes costs only that run:
+    the pool is started again for the rest, and a run that crashed `max_crashes` times is left for the next
+    call (the results file does not have it, so it is tried again then)."""
+    ctx = multiprocessing.get_context("spawn")
+    crashes: dict = {}
+    pending = list(todo)
+    while pending:
+        with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx, max_tasks_per_child=1) as pool:
+            futures = {pool.submit(run, k, arch): k for k in pending}
+            pending = []
+            for fut in as_completed(futures):
+                key = futures[fut]
+                try:
+                    yield fut.result()
+                except BrokenProcessPool:
+                    crashes[key] = crashes.get(key, 0) + 1
+                    if crashes[key] < max_crashes:
+                        pending.append(key)
+                    else:
+                        log(f"  {key.method} {key.task} goal {key.goal} seed {key.seed}: its process crashed "
+                            f"{crashes[key]} times; left for the next run of the evaluation")
 
 
 def table(rows: list[dict]) -> str:

@@ -25,7 +25,9 @@ from ..sim.hand_rig import HandRig
 from ..sim.tasks import build_scene, get_task
 from .problem import Problem
 
-METHODS = ("dcubed", "mppi", "skill_mppi", "diffusion_es")
+# D-Cubed and its ablations (over raw actions instead of skills; with extra gradient guidance), then the baselines
+DCUBED_VARIANTS = ("dcubed", "dcubed_raw", "dcubed_grad")
+METHODS = DCUBED_VARIANTS + ("mppi", "skill_mppi", "diffusion_es", "ldm_guidance", "grad_opt")
 BASE_NAMES = ("base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz")
 
 
@@ -122,40 +124,50 @@ def actions_from_trajectory(task: str, profile: str, names, positions) -> np.nda
 def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) -> Plan:
     """Run the optimisation of `req`. `progress(record)` after every step; `should_stop()` cancels."""
     from ..skills.pretrained import load_skills
+    from ..skills.raw_diffusion import load_raw_actions
     from .baselines import BASELINES
     from .dcubed import DCubed, DCubedConfig
+    from .problem import DifferentiableProblem
 
     settings = optimiser_settings(req.method, req.profile)
-    if req.method == "dcubed":  # its config's defaults, the profile's settings, then the request's
+    if req.method in DCUBED_VARIANTS:  # its config's defaults, the profile's settings, then the request's
         cfg = DCubedConfig(**settings)
         cfg.seed = req.seed
         cfg.samples = int(req.samples or cfg.samples)
         if req.budget:
-            cfg.reverse_steps = max(1, int(req.budget) // (cfg.samples + 1))  # a reverse step costs B + 1 rollouts
-        samples = cfg.samples
+            cfg.reverse_steps = cfg.steps_for_budget(int(req.budget))
+        samples, needs_skills, differentiable = cfg.samples, True, False
     else:  # a baseline: its config's defaults, the profile's settings, then the request's
         cfg_cls, opt_cls, needs_skills = BASELINES[req.method]
         cfg = cfg_cls(**settings)
         cfg.seed = req.seed
         cfg.samples = int(req.samples or cfg.samples)
         cfg.budget = int(req.budget or cfg.budget)
-        samples = cfg.samples
-    if req.method == "dcubed" or needs_skills:
+        samples = cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples
+        differentiable = getattr(opt_cls, "differentiable", False)
+    if req.method == "dcubed_raw":
+        skills = load_raw_actions(req.profile)  # the ablation's diffusion model over raw actions
+    elif needs_skills:
         skills = skills or load_skills(req.profile)
     start = time.perf_counter()
-    problem = Problem(req.task, req.goal_index, req.profile, n_envs=samples, arch=req.arch)
+    problem_cls = DifferentiableProblem if differentiable else Problem
+    problem = problem_cls(req.task, req.goal_index, req.profile, n_envs=samples, arch=req.arch)
     mean_problem = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch)
+    grad_problem = None
     try:
-        if req.method == "dcubed":
-            result = DCubed(skills, problem, mean_problem, cfg).run(progress, should_stop)
+        if req.method in DCUBED_VARIANTS:
+            if cfg.guidance_scale > 0:
+                grad_problem = DifferentiableProblem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch)
+            result = DCubed(skills, problem, mean_problem, cfg, grad_problem).run(progress, should_stop)
         else:
             result = opt_cls(problem, cfg, skills=skills).run(progress, should_stop)
         final = mean_problem.rollout(result.actions[None])[0]
-        d0 = problem.d0
-        dT = float(problem.metric(final))
+        d0 = mean_problem.d0
+        dT = float(mean_problem.metric(final))
     finally:
-        problem.close()
-        mean_problem.close()
+        for p in (problem, mean_problem, grad_problem):
+            if p is not None:
+                p.close()
     names, positions = joint_trajectory(req.task, req.profile, result.actions)
     return Plan(req, result.actions, names, positions, result.cost, d0, dT,
                 float(max(0.0, (d0 - dT) / max(d0, 1e-12))), result.evaluations,

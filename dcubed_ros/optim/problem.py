@@ -3,13 +3,16 @@
     prob = Problem("folding", goal_index=0, profile="quick", n_envs=8)
     costs = prob.evaluate(actions)        # (B, T, A) -> in-loop costs (B,), from the initial state
     prob.improvement(final_particles)     # the paper's normalised improvement of final states
+
+    dprob = DifferentiableProblem("folding", 0, "quick", n_envs=1)
+    costs = dprob.costs(actions_tensor)   # torch (B,), differentiable in the actions (gradient baselines)
 """
 from __future__ import annotations
 
 import numpy as np
 
 from ..sim import goals as goal_store
-from ..sim.tasks import get_task, make_simulator
+from ..sim.tasks import build_scene, get_task, make_simulator
 from .cost import ShapeCost, check_cloud, normalised_improvement
 
 
@@ -60,6 +63,46 @@ class Problem:
     def improvement(self, particles) -> np.ndarray:
         """Normalised improvement max(0, (d0 - dT) / d0) of final particles (N, 3) or (B, N, 3)."""
         return normalised_improvement(self.d0, self.metric(particles))
+
+    def close(self):
+        self.sim.close()
+
+
+class DifferentiableProblem:
+    """The same task problem with gradients: in-loop costs as a torch function of the actions, through the
+    differentiable simulator. One call of `costs` is B rollouts (a forward pass, and a backward pass when the
+    caller differentiates); the counted evaluations are what a budget is charged."""
+
+    def __init__(self, task: str, goal_index: int = 0, profile: str = "quick", n_envs: int = 1,
+                 arch: str | None = None, goal: np.ndarray | None = None):
+        from ..sim.differentiable import make_differentiable_simulator
+
+        self.spec = get_task(task)
+        self.task, self.goal_index, self.profile = task, goal_index, profile
+        self.goal = check_cloud(goal if goal is not None else goal_store.load_goal(task, goal_index, profile))
+        self.sim = make_differentiable_simulator(task, profile, n_envs=n_envs, arch=arch)
+        self.cost = ShapeCost(self.goal, self.sim.N, profile)
+        self.horizon, self.action_dim, self.n_envs = self.spec.horizon, self.sim.action_dim, n_envs
+        self.evaluations = 0
+        self.d0_in_loop = float(self.cost.in_loop(build_scene(self.spec, profile).particles)[0])
+
+    def costs(self, actions):
+        """In-loop costs (B,) of actions (B, T, A) (a torch tensor, or anything array-like), from the start."""
+        import torch
+
+        a = torch.as_tensor(actions, dtype=torch.float64)
+        if a.shape[0] != self.n_envs:
+            raise ValueError(f"this problem simulates {self.n_envs} candidates at once, got {a.shape[0]}")
+        final = self.sim.final_particles(a)
+        self.evaluations += len(a)
+        return self.cost.in_loop_torch(final)
+
+    def evaluate(self, actions) -> np.ndarray:
+        """Problem.evaluate's contract (numpy in, numpy costs out), no gradients."""
+        import torch
+
+        with torch.no_grad():
+            return self.costs(actions).double().numpy()
 
     def close(self):
         self.sim.close()

@@ -10,6 +10,12 @@ import taichi as ti
 from ..hand.collision import CAPSULE  # the primitive kinds are the hand model's
 
 
+# Nodes lighter than this fraction of a particle's mass count as empty. They get B-spline weights of ~1e-9
+# and less, so they move no particle noticeably, but v = momentum / mass there is a 0 / 0 whose derivative
+# (1 / mass^2) overflows float32 and turned the differentiable simulator's gradients into NaN.
+MIN_NODE_MASS_FRACTION = 1e-9
+
+
 def primitive_reach(kinds, sizes, margin: float, softness: float) -> np.ndarray:
     """Squared radius of a sphere about each primitive's centre beyond which it acts on no node (its
     influence exp(-softness * sdf) is below 0.1 there): the kernels' cheap bounding-sphere test."""

@@ -23,7 +23,7 @@ pass repeat bit for bit when a window is re-simulated.
 import numpy as np
 import taichi as ti
 
-from .contact import bspline_weights, primitive_contact, primitive_reach, walls
+from .contact import MIN_NODE_MASS_FRACTION, bspline_weights, primitive_contact, primitive_reach, walls
 from .material import corotated_stress, lame_parameters, von_mises, von_mises_jacobian
 from .svd3 import svd3
 
@@ -43,6 +43,7 @@ class DiffMPM:
         self.bound, self.sticky_floor = int(bound), float(ground_friction) >= 99.0
         self.softness, self.min_sigma = float(softness), float(min_singular_value)
         self.p_vol = self.p_mass = float(particle_volume)  # density 1
+        self.min_node_mass = MIN_NODE_MASS_FRACTION * self.p_mass
         self.stress_scale = -self.dt * self.p_vol * 4.0 * self.inv_dx * self.inv_dx
         self.contact_margin = float(contact_margin_cells) * self.dx
         self.x_lo, self.x_hi = self.bound * self.dx, 1.0 - self.bound * self.dx  # particles stay inside the walls
@@ -264,7 +265,7 @@ class DiffMPM:
         for b, i, j, k in ti.ndrange(self.B, (i0, i1), (j0, j1), (k0, k1)):
             m = self.grid_m[b, i, j, k]
             v = ti.Vector.zero(ti.f32, 3)
-            if m > 0:
+            if m > self.min_node_mass:
                 v = self.grid_v_in[b, i, j, k] / m + self.dt * self.gravity[b]
             self.grid_v_stage[0, b, i, j, k] = v
 
@@ -274,7 +275,7 @@ class DiffMPM:
         for b, i, j, k in ti.ndrange(self.B, (i0, i1), (j0, j1), (k0, k1)):
             v = self.grid_v_stage[pi, b, i, j, k]
             xg = ti.Vector([i, j, k]) * self.dx
-            if self.grid_m[b, i, j, k] > 0 and (xg - self.prim_t[s, b, pi]).norm_sqr() <= self.prim_reach[pi]:
+            if self.grid_m[b, i, j, k] > self.min_node_mass and (xg - self.prim_t[s, b, pi]).norm_sqr() <= self.prim_reach[pi]:
                 v = primitive_contact(v, xg, self.prim_R[s, b, pi], self.prim_t[s, b, pi], self.prim_R[s + 1, b, pi],
                                       self.prim_t[s + 1, b, pi], self.prim_kind[pi], self.prim_size[pi],
                                       self.prim_mu[pi], self.softness, self.contact_margin, self.dt)

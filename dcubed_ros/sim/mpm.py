@@ -18,7 +18,7 @@ so the primitive's velocity at a node is exact for rigid motion: (T_{k+1} T_k^{-
 import numpy as np
 import taichi as ti
 
-from .contact import bspline_weights, primitive_contact, primitive_reach, walls
+from .contact import MIN_NODE_MASS_FRACTION, bspline_weights, primitive_contact, primitive_reach, walls
 from .material import corotated_stress, lame_parameters, von_mises
 from .svd3 import svd3
 
@@ -45,6 +45,7 @@ class MPMBatch:
         self.softness = float(softness)
         self.p_vol = float(particle_volume)
         self.p_mass = float(particle_volume)  # density 1, as DexDeform
+        self.min_node_mass = MIN_NODE_MASS_FRACTION * self.p_mass
         self.min_sigma = float(min_singular_value)
         # Grid contact acts on nodes, so dough between a node outside and a node inside a fast primitive lags
         # behind its surface; treating nodes within this margin as touching keeps particles outside.
@@ -191,7 +192,8 @@ class MPMBatch:
         """Momentum -> velocity, gravity, primitive contact (substep s), walls and floor."""
         for b, i, j, k in self.grid_m:
             m = self.grid_m[b, i, j, k]
-            if m > 0:
+            v = ti.Vector.zero(ti.f32, 3)  # a node (nearly) without mass holds no velocity
+            if m > self.min_node_mass:
                 v = self.grid_v[b, i, j, k] / m + self.dt * self.gravity[b]
                 xg = ti.Vector([i, j, k]) * self.dx
                 for pi in range(self.n_primitives):
@@ -202,7 +204,7 @@ class MPMBatch:
                                           self.prim_t[s + 1, b, pi], self.prim_kind[pi], self.prim_size[pi],
                                           self.prim_mu[pi], self.softness, self.contact_margin, self.dt)
                 v = walls(v, ti.Vector([i, j, k]), self.bound, self.n_grid, self.ground_friction >= 99.0)
-                self.grid_v[b, i, j, k] = v
+            self.grid_v[b, i, j, k] = v
 
     @ti.kernel
     def g2p(self):

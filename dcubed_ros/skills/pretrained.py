@@ -73,7 +73,13 @@ class TrajectoryDiffusion:
         """(mean, variance, predicted z_0) of p(z_{i-1} | z_i); see LatentDiffusion.posterior."""
         return self.ldm.posterior(z_i, i, clip)
 
+    @torch.no_grad()
     def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """Normalised trajectories (B, 15, Z) -> actions (B, 150, 22) in [-1, 1]."""
+        return self.decode_differentiable(z)
+
+    def decode_differentiable(self, z: torch.Tensor) -> torch.Tensor:
+        """`decode` with gradients flowing back to z (the gradient-guided baselines need them)."""
         raise NotImplementedError
 
     def encode(self, actions: torch.Tensor) -> torch.Tensor:
@@ -98,8 +104,7 @@ class Skills(TrajectoryDiffusion):
         """Env steps of one skill trajectory (15 x 10 = 150)."""
         return self.n_latents * self.vae.cfg.horizon
 
-    @torch.no_grad()
-    def decode(self, z: torch.Tensor) -> torch.Tensor:
+    def decode_differentiable(self, z: torch.Tensor) -> torch.Tensor:
         """Normalised skill trajectories (B, 15, Z) -> actions (B, 150, 22) in [-1, 1]."""
         return self.vae.decode_trajectory(self.ldm.unnormalise(z))
 

@@ -116,8 +116,7 @@ class RawActions(TrajectoryDiffusion):
         """Env steps of one trajectory (15 x 10 = 150)."""
         return self.n_latents * self.chunk
 
-    @torch.no_grad()
-    def decode(self, z: torch.Tensor) -> torch.Tensor:
+    def decode_differentiable(self, z: torch.Tensor) -> torch.Tensor:
         """Normalised tokens (B, 15, 220) -> actions (B, 150, 22), clipped to [-1, 1]."""
         return from_tokens(self.ldm.unnormalise(z), self.action_dim).clamp(-1.0, 1.0)
 

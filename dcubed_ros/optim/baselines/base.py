@@ -35,14 +35,23 @@ class Budget:
 
     def evaluate(self, actions: np.ndarray) -> np.ndarray:
         """Roll out a batch (n_envs, T, A); update the best so far; return the in-loop costs."""
-        if self.evaluations + len(actions) > self.budget:
-            raise BudgetExceeded(f"{self.evaluations} + {len(actions)} rollouts exceed the budget of {self.budget}")
+        self.check(len(actions))
         actions = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
-        costs = np.asarray(self.problem.evaluate(actions), dtype=np.float64)
+        return self.charge(actions, self.problem.evaluate(actions))
+
+    def check(self, n: int):
+        """Refuse n more rollouts when they would overrun the budget (before any is simulated)."""
+        if self.evaluations + n > self.budget:
+            raise BudgetExceeded(f"{self.evaluations} + {n} rollouts exceed the budget of {self.budget}")
+
+    def charge(self, actions: np.ndarray, costs) -> np.ndarray:
+        """Count rollouts that were simulated (e.g. by a gradient pass) and keep the best of them."""
+        self.check(len(actions))
+        costs = np.asarray(costs, dtype=np.float64)
         self.evaluations += len(actions)
         i = int(np.argmin(costs))
         if costs[i] < self.best_cost:
-            self.best_actions, self.best_cost = actions[i].copy(), float(costs[i])
+            self.best_actions, self.best_cost = np.asarray(actions[i], dtype=np.float64).copy(), float(costs[i])
         return costs
 
     def record(self, step: int, total: int, current_cost: float, batch_best: float, progress=None,
