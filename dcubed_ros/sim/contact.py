@@ -103,3 +103,17 @@ def bspline_weights(x, inv_dx):
     fx = Xp - ti.cast(base, ti.f32)
     w = ti.Matrix.rows([0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2])
     return base, fx, w  # w[i, d]: weight of node base + i along axis d
+
+
+@ti.func
+def gather(grid_v: ti.template(), b, base, fx, w, inv_dx):
+    """Grid to particle: the particle's velocity and its APIC affine velocity C = 4/dx sum_n w_n v_n
+    (offset_n - fx)^T, accumulated as sum w v offset^T - v fx^T."""
+    new_v = ti.Vector.zero(ti.f32, 3)
+    new_C = ti.Matrix.zero(ti.f32, 3, 3)
+    for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
+        wv = w[i, 0] * w[j, 1] * w[k, 2] * grid_v[b, base[0] + i, base[1] + j, base[2] + k]
+        new_v += wv
+        new_C += ti.Matrix.cols([wv * i, wv * j, wv * k])
+    return new_v, 4.0 * inv_dx * (new_C - new_v.outer_product(fx))
+

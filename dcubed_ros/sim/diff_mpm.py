@@ -23,7 +23,7 @@ pass repeat bit for bit when a window is re-simulated.
 import numpy as np
 import taichi as ti
 
-from .contact import MIN_NODE_MASS_FRACTION, bspline_weights, primitive_contact, primitive_reach, walls
+from .contact import MIN_NODE_MASS_FRACTION, bspline_weights, gather, primitive_contact, primitive_reach, walls
 from .material import corotated_stress, lame_parameters, von_mises, von_mises_jacobian
 from .svd3 import svd3
 
@@ -291,13 +291,7 @@ class DiffMPM:
     def g2p(self, s: ti.i32):
         for b, p in ti.ndrange(self.B, self.N):
             base, fx, w = bspline_weights(self.x[s, b, p], self.inv_dx)
-            new_v = ti.Vector.zero(ti.f32, 3)
-            new_C = ti.Matrix.zero(ti.f32, 3, 3)
-            for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
-                wv = w[i, 0] * w[j, 1] * w[k, 2] * self.grid_v_out[b, base[0] + i, base[1] + j, base[2] + k]
-                new_v += wv
-                new_C += ti.Matrix.cols([wv * i, wv * j, wv * k])
-            new_C = 4.0 * self.inv_dx * (new_C - new_v.outer_product(fx))
+            new_v, new_C = gather(self.grid_v_out, b, base, fx, w, self.inv_dx)
             self.v[s + 1, b, p] = new_v
             self.C[s + 1, b, p] = new_C
             self.x[s + 1, b, p] = ti.math.clamp(self.x[s, b, p] + self.dt * new_v, self.x_lo, self.x_hi)

@@ -18,7 +18,7 @@ so the primitive's velocity at a node is exact for rigid motion: (T_{k+1} T_k^{-
 import numpy as np
 import taichi as ti
 
-from .contact import MIN_NODE_MASS_FRACTION, bspline_weights, primitive_contact, primitive_reach, walls
+from .contact import MIN_NODE_MASS_FRACTION, bspline_weights, gather, primitive_contact, primitive_reach, walls
 from .material import corotated_stress, lame_parameters, von_mises
 from .svd3 import svd3
 
@@ -212,14 +212,7 @@ class MPMBatch:
         hi = 1.0 - self.bound * self.dx
         for b, p in self.x:
             base, fx, w = bspline_weights(self.x[b, p], self.inv_dx)
-            new_v = ti.Vector.zero(ti.f32, 3)
-            new_C = ti.Matrix.zero(ti.f32, 3, 3)
-            # C = 4/dx sum_n w_n v_n (offset_n - fx)^T, accumulated as sum w v offset^T - new_v fx^T
-            for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
-                wv = w[i, 0] * w[j, 1] * w[k, 2] * self.grid_v[b, base[0] + i, base[1] + j, base[2] + k]
-                new_v += wv
-                new_C += ti.Matrix.cols([wv * i, wv * j, wv * k])
-            new_C = 4.0 * self.inv_dx * (new_C - new_v.outer_product(fx))
+            new_v, new_C = gather(self.grid_v, b, base, fx, w, self.inv_dx)
             self.v[b, p] = new_v
             self.C[b, p] = new_C
             self.x[b, p] = ti.math.clamp(self.x[b, p] + self.dt * new_v, lo, hi)
