@@ -162,3 +162,15 @@ def bus():
     bus.port_name = register_bus(name, bus)
     yield bus
     unregister_bus(name)
+
+
+@pytest.fixture(scope="module")
+def play():
+    """The quick profile's play dataset and its train / held-out split (the skill models' tests)."""
+    from dcubed_ros.skills.settings import skills_profile
+    from dcubed_ros.skills.train import load_play_data, split_data
+
+    cfg = skills_profile("quick")
+    data = load_play_data(cfg)
+    train, held = split_data(cfg, data)
+    return data, train, held

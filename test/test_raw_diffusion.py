@@ -23,21 +23,13 @@ from dcubed_ros.skills.pretrained import load_skills
 from dcubed_ros.skills.raw_diffusion import (RawActions, build_raw_ldm, load_raw_actions, set_action_stats,
                                              to_tokens)
 from dcubed_ros.skills.settings import shipped_dir, skills_profile
-from dcubed_ros.skills.train import build_parser, load_play_data, main, split_data
+from dcubed_ros.skills.train import build_parser, main
 
 
 @pytest.fixture(scope="module")
 def raw():
     torch.set_num_threads(1)
     return load_raw_actions("quick")
-
-
-@pytest.fixture(scope="module")
-def play():
-    cfg = skills_profile("quick")
-    data = load_play_data(cfg)
-    train, held = split_data(cfg, data)
-    return data, train, held
 
 
 def test_shipped_model_loads_with_the_skill_ldms_schedule(raw, play):

@@ -19,22 +19,14 @@ import torch
 from dcubed_ros.skills import checkpoint as ckpt
 from dcubed_ros.skills.ldm import LatentDiffusion, LDMConfig, cosine_betas
 from dcubed_ros.skills.pretrained import load_skills
-from dcubed_ros.skills.settings import shipped_dir, skills_profile
-from dcubed_ros.skills.train import load_play_data, split_data, trajectory_latents
+from dcubed_ros.skills.settings import shipped_dir
+from dcubed_ros.skills.train import trajectory_latents
 
 
 @pytest.fixture(scope="module")
 def skills():
     torch.set_num_threads(1)
     return load_skills("quick")
-
-
-@pytest.fixture(scope="module")
-def play():
-    cfg = skills_profile("quick")
-    data = load_play_data(cfg)
-    train, held = split_data(cfg, data)
-    return data, train, held
 
 
 def test_shipped_checkpoints_match_the_training_data(skills, play):
