@@ -1,6 +1,6 @@
 # dcubed_ros: `make demo` runs the demo, `make test` runs the tests; both set up .venv first if needed.
 #   make setup                   create/update .venv (idempotent; a no-op when nothing changed)
-#   make test                    run all tests
+#   make test                    run all tests (one pytest process per test file: tools/run_tests.sh)
 #   make test TESTS=test/test_interfaces.py PYTEST_ARGS="-x -k action"   run some tests, with pytest options
 #   make demo                    run `dcubed demo` from .venv
 #   make clean                   remove .venv and build outputs
@@ -17,7 +17,7 @@ setup:
 	@DCUBED_VENV="$(VENV)" PYTHON="$(PYTHON)" tools/setup_env.sh
 
 test: setup
-	$(VENV)/bin/python -m pytest -q $(PYTEST_ARGS) $(TESTS)
+	@tools/run_tests.sh "$(VENV)/bin/python" "$(PYTEST_ARGS)" $(TESTS)
 
 demo: setup
 	$(VENV)/bin/dcubed demo
