@@ -46,6 +46,7 @@ class DiffMPM:
         self.min_node_mass = MIN_NODE_MASS_FRACTION * self.p_mass
         self.stress_scale = -self.dt * self.p_vol * 4.0 * self.inv_dx * self.inv_dx
         self.contact_margin = float(contact_margin_cells) * self.dx
+        self.serial_scatter = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
         self.x_lo, self.x_hi = self.bound * self.dx, 1.0 - self.bound * self.dx  # particles stay inside the walls
 
         fb = ti.FieldsBuilder()
@@ -235,6 +236,7 @@ class DiffMPM:
 
     @ti.kernel
     def p2g(self, s: ti.i32):
+        ti.loop_config(serialize=self.serial_scatter)  # on the CPU, as mpm.py: plain adds beat contended atomics
         for b, p in ti.ndrange(self.B, self.N):
             base, fx, w = bspline_weights(self.x[s, b, p], self.inv_dx)
             stress = corotated_stress(self.F[s, b, p], self.R[s, b, p], self.J[s, b, p], self.mu[b], self.lam[b],
