@@ -238,7 +238,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="evaluate methods x tasks x goals x seeds (resumable, JSON lines, table, report)",
                        description=cmd_eval.__doc__)
-    p.add_argument("--methods", default="dcubed", help="comma-separated methods (default: dcubed)")
+    p.add_argument("--methods", default="dcubed", help="comma-separated methods (default: dcubed): dcubed, its ablations "
+                   "dcubed_raw (no skills) and dcubed_grad (extra gradient guidance), and the baselines mppi, "
+                   "skill_mppi, diffusion_es, ldm_guidance, grad_opt")
     p.add_argument("--tasks", default="all", help="comma-separated tasks or 'all' (default)")
     p.add_argument("--goals", default="0,1", help="goal indices (default: 0,1)")
     p.add_argument("--seeds", default="0,1", help="seeds (default: 0,1)")

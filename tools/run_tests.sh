@@ -6,7 +6,7 @@
 # in one process died the same way. A process per file keeps each one's count small, and a crash costs
 # that file only, which is then reported by name. Exits non-zero when any file fails.
 set -u
-python="$1"; args="$2"; shift 2
+python="$1"; eval "args=($2)"; shift 2  # PYTEST_ARGS as the shell would split it (quotes kept: -m 'not slow')
 files=()
 for p in "$@"; do
   if [ -d "$p" ]; then
@@ -18,8 +18,7 @@ done
 failed=()
 start=$(date +%s)
 for f in "${files[@]}"; do
-  # shellcheck disable=SC2086  # PYTEST_ARGS is a list of options
-  "$python" -m pytest -q $args "$f"
+  "$python" -m pytest -q "${args[@]}" "$f"
   rc=$?
   if [ "$rc" -ne 0 ] && [ "$rc" -ne 5 ]; then  # 5: no test selected in this file (e.g. by -k)
     failed+=("$f (exit $rc)")
