@@ -19,13 +19,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .. import config
 from ..hand import LOWER, UPPER
-from ..hand.collision import primitive_poses
 from ..hand.rotations import axis_angle_to_matrix_torch
 from . import backend
-from .hand_rig import HandRig, JOINT_ACTIONS
-from .simulator import Scene
+from .hand_rig import JOINT_ACTIONS
+from .simulator import Scene, build_hands_and_mpm
 
 
 class DifferentiableSimulator:
@@ -36,20 +34,10 @@ class DifferentiableSimulator:
         from .diff_mpm import DiffMPM  # Taichi kernels are defined on import; start the backend first
 
         self.arch = backend.init(arch)
-        settings = config.profile(profile)
-        sim_cfg = config.deep_update(settings["sim"], sim_overrides or {})
-        act = settings["action"]
         self.scene, self.B, self.profile = scene, int(n_envs), profile
-        self.S = int(sim_cfg["substeps"])
         self.N = len(scene.particles)
-        self.hands = HandRig(self.B, scene.hands, scene.hand_scale, scene.fixed_base, self.S,
-                             act["joint_delta_rad"], act["base_translation"], act["base_rotation_rad"])
-        self.mpm = DiffMPM(self.B, self.N, int(sim_cfg["n_grid"]), self.hands.n_primitives, self.S,
-                           float(sim_cfg["dt"]), scene.gravity, sim_cfg["gravity_scale"], sim_cfg["bound"],
-                           sim_cfg["ground_friction"], sim_cfg["softness"], sim_cfg["particle_volume"],
-                           sim_cfg["min_singular_value"], sim_cfg["contact_margin_cells"])
-        self.mpm.set_material(scene.youngs_modulus, scene.poisson_ratio, scene.yield_stress)
-        self.mpm.set_primitive_geometry(self.hands.prim_kind, self.hands.prim_size, scene.hand_friction)
+        self.hands, self.mpm = build_hands_and_mpm(DiffMPM, scene, self.B, profile, sim_overrides)
+        self.S = self.mpm.S
         self.rest = self.mpm.rest_state(scene.particles)
 
     @property
@@ -87,13 +75,7 @@ class DifferentiableSimulator:
             R_start = torch.stack(R_start)  # (T, B, H, 3, 3)
             t_k = t_start[:, None] + frac * step_t[:, None]
             R_k = axis_angle_to_matrix_torch(frac * step_aa[:, None]) @ R_start[:, None]
-        Rs, ts = [], []
-        for h, side in enumerate(rig.sides):
-            local = primitive_poses(q_k[..., h, :], side)  # (T, S+1, B, P, 4, 4) in the palm frame
-            bR = R_k[..., h, None, :, :]
-            Rs.append(bR @ local[..., :3, :3])
-            ts.append((bR @ (rig.scale * local[..., :3, 3])[..., None])[..., 0] + t_k[..., h, None, :])
-        return torch.cat(Rs, -3), torch.cat(ts, -2)
+        return rig.primitive_world_poses(q_k, R_k, t_k)
 
     # ------------------------------------------------------------------ rollout
     def final_particles(self, actions: torch.Tensor) -> torch.Tensor:

@@ -104,11 +104,17 @@ class HandRig:
         return R[0], t[0]
 
     def primitive_world_poses(self, q, base_R, base_t):
-        """q (..., H, 16), base (..., H, 3, 3)/(..., H, 3) -> primitive R (..., H*P, 3, 3), t (..., H*P, 3)."""
+        """q (..., H, 16), base (..., H, 3, 3)/(..., H, 3) -> primitive R (..., H*P, 3, 3), t (..., H*P, 3).
+        numpy arrays or torch tensors (differentiable: the differentiable simulator's hands)."""
+        concatenate = np.concatenate
+        if not isinstance(q, np.ndarray):
+            import torch
+
+            concatenate = torch.cat
         Rs, ts = [], []
         for h, side in enumerate(self.sides):
             local = primitive_poses(q[..., h, :], side)  # (..., P, 4, 4) in the palm frame
             bR = base_R[..., h, None, :, :]
             Rs.append(bR @ local[..., :3, :3])
             ts.append((bR @ (self.scale * local[..., :3, 3])[..., None])[..., 0] + base_t[..., h, None, :])
-        return np.concatenate(Rs, -3), np.concatenate(ts, -2)
+        return concatenate(Rs, -3), concatenate(ts, -2)

@@ -34,31 +34,37 @@ class Scene:
     name: str = "scene"
 
 
+def build_hands_and_mpm(mpm_cls, scene: Scene, n_envs: int, profile: str, sim_overrides: dict | None = None):
+    """The hand rig and an MPM program of a scene from the profile's settings, with material and hand geometry
+    set: what Simulator (mpm_cls = MPMBatch) and DifferentiableSimulator (DiffMPM) share."""
+    settings = config.profile(profile)
+    sim_cfg = config.deep_update(settings["sim"], sim_overrides or {})
+    act = settings["action"]
+    substeps = int(sim_cfg["substeps"])
+    hands = HandRig(n_envs, scene.hands, scene.hand_scale, scene.fixed_base, substeps, act["joint_delta_rad"],
+                    act["base_translation"], act["base_rotation_rad"])
+    mpm = mpm_cls(n_envs, len(scene.particles), int(sim_cfg["n_grid"]), hands.n_primitives, substeps,
+                  float(sim_cfg["dt"]), scene.gravity, sim_cfg["gravity_scale"], sim_cfg["bound"],
+                  sim_cfg["ground_friction"], sim_cfg["softness"], sim_cfg["particle_volume"],
+                  sim_cfg["min_singular_value"], sim_cfg["contact_margin_cells"])
+    mpm.set_material(scene.youngs_modulus, scene.poisson_ratio, scene.yield_stress)
+    mpm.set_primitive_geometry(hands.prim_kind, hands.prim_size, scene.hand_friction)
+    return hands, mpm
+
+
 class Simulator:
     def __init__(self, scene: Scene, n_envs: int = 1, profile: str = "quick", arch: str | None = None,
                  sim_overrides: dict | None = None):
         from .mpm import MPMBatch  # Taichi kernels are defined on import; start the backend first
 
         self.arch = backend.init(arch)
-        settings = config.profile(profile)
-        sim_cfg = config.deep_update(settings["sim"], sim_overrides or {})
-        act_cfg = settings["action"]
         self.profile, self.scene, self.B = profile, scene, int(n_envs)
-        self.substeps = int(sim_cfg["substeps"])
-        self.dt = float(sim_cfg["dt"])
         particles = np.asarray(scene.particles, dtype=np.float32)
         if particles.ndim != 2 or particles.shape[1] != 3 or len(particles) == 0:
             raise ValueError(f"scene particles must be (N, 3) with N > 0, got {particles.shape}")
         self.N = len(particles)
-        self.hands = HandRig(self.B, scene.hands, scene.hand_scale, scene.fixed_base, self.substeps,
-                             act_cfg["joint_delta_rad"], act_cfg["base_translation"], act_cfg["base_rotation_rad"])
-        self.mpm = MPMBatch(self.B, self.N, int(sim_cfg["n_grid"]), self.hands.n_primitives, self.substeps,
-                            self.dt, scene.gravity, sim_cfg["gravity_scale"], sim_cfg["bound"],
-                            sim_cfg["ground_friction"], sim_cfg["softness"], sim_cfg["particle_volume"],
-                            sim_cfg["min_singular_value"], sim_cfg["contact_margin_cells"])
-        self.mpm.set_material(scene.youngs_modulus, scene.poisson_ratio, scene.yield_stress)
-        self.mpm.set_primitive_geometry(self.hands.prim_kind, self.hands.prim_size, scene.hand_friction)
-        self.n_grid = self.mpm.n_grid
+        self.hands, self.mpm = build_hands_and_mpm(MPMBatch, scene, self.B, profile, sim_overrides)
+        self.substeps, self.dt, self.n_grid = self.mpm.S, self.mpm.dt, self.mpm.n_grid
         self.steps_taken = 0
         self.reset()
 
