@@ -50,6 +50,20 @@ def test_forward_pass_equals_the_batched_simulator(folding):
     assert np.abs(x - ref).max() < 1e-5
 
 
+def test_forward_pass_stays_exact_when_particles_leave_the_active_block(folding):
+    # a block smaller than the particles' start box: every env step must notice and run again over the
+    # particles' whole history, and the result must not change
+    a = random_actions(folding.action_dim, 2, seed=3)
+    x_ref = folding.final_particles(torch.tensor(a)).numpy()
+    folding.mpm.box_pad, reruns = -2, folding.mpm.reruns
+    try:
+        x = folding.final_particles(torch.tensor(a)).numpy()
+    finally:
+        folding.mpm.box_pad = 2
+    assert folding.mpm.reruns - reruns >= 2
+    np.testing.assert_array_equal(x, x_ref)
+
+
 def test_action_gradient_matches_finite_differences(folding):
     rng = np.random.default_rng(2)
     a = random_actions(folding.action_dim, 3, seed=2)

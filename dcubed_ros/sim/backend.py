@@ -10,6 +10,7 @@ _ARCH: str | None = None
 
 def init(arch: str | None = None) -> str:
     """Start Taichi on `arch` ('cpu', 'cuda' or None/'auto': cuda when available); return the arch in use.
+    `DCUBED_ARCH` gives the arch when none is asked for, `DCUBED_CPU_THREADS` the CPU threads (default: all).
 
     Taichi can only be started once per process; asking again for another arch is an error rather than
     a silent reset that would invalidate every simulator already built.
@@ -23,6 +24,8 @@ def init(arch: str | None = None) -> str:
             raise RuntimeError(f"Taichi already runs on {_ARCH}; cannot switch to {arch} in the same process")
         return _ARCH
     kwargs = dict(default_fp=ti.f32, default_ip=ti.i32, log_level=ti.ERROR, offline_cache=True, random_seed=0)
+    if os.environ.get("DCUBED_CPU_THREADS"):  # e.g. 1 per process when several processes share the cores
+        kwargs["cpu_max_num_threads"] = int(os.environ["DCUBED_CPU_THREADS"])
     if arch in ("auto", "cuda"):
         ti.init(arch=ti.cuda, **kwargs)
         used = "cuda" if ti.lang.impl.current_cfg().arch == ti.cuda else "cpu"

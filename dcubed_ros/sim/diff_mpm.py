@@ -8,7 +8,13 @@ differs is the bookkeeping autodiff needs.
     reads substep s and writes s + 1, so no value is overwritten before its gradient is taken.
   * The grid is dense and not kept: the backward pass of substep s runs p2g and the grid update of that
     substep again (cheap) before differentiating them (DiffTaichi's recompute-the-grid scheme). Only the
-    block of nodes the substep's particles touch is cleared and updated (`active_box`).
+    block of nodes the env step's particles touch is cleared and updated (`active_box`, one per env step,
+    checked against the particles' whole history after the step and the step re-run if they left it).
+  * Contact is one small kernel per primitive (autodiff of one kernel over all of them took minutes to
+    compile unrolled, and crashed as a loop), run only over the nodes that primitive can reach during the
+    env step, and only for primitives near the dough. Primitive pi writes the node's velocity to stage
+    pi + 1 and reads it from the stage of the last earlier primitive whose block holds the node (`source`,
+    an integer map per env step), so no kernel copies the nodes a primitive does not touch.
   * Longer horizons are checkpointed by the caller (differentiable.py): one env step is the window that is
     re-simulated during the backward pass, from a saved start state.
   * The SVD of the trial deformation is not differentiated by autodiff. `deform_grad` is written by hand
@@ -69,9 +75,16 @@ class DiffMPM:
         # (one kernel looping over all primitives took minutes to compile unrolled, and crashed as a loop)
         self.grid_v_stage = vec()
         fb.dense(ti.axes(0, 1, 2, 3, 4), (P + 1, B, G, G, G)).place(self.grid_v_stage)
-        self.box = ti.Vector.field(3, ti.i32)  # nodes the particles of a substep touch: [lo, hi)
+        self.box = ti.Vector.field(3, ti.i32)  # nodes the particles of an env step touch: [lo, hi)
         fb.dense(ti.i, 2).place(self.box)
-        self.boxes = [None] * S
+        self.prim_box = ti.Vector.field(3, ti.i32)  # nodes primitive pi can reach this env step: [lo, hi)
+        fb.dense(ti.ij, (P, 2)).place(self.prim_box)
+        self.source = ti.field(ti.i32)  # source[pi, node]: the stage primitive pi (pi = P: the walls) reads
+        fb.dense(ti.ijkl, (P + 1, G, G, G)).place(self.source)
+        self.env_box = None  # the active box of the env step in the fields (see `forward`)
+        self.prim_boxes = []  # (pi, box) of the primitives that can touch the dough this env step
+        self.box_pad = 2  # cells by which the box of the env step's start positions is grown
+        self.reruns = 0  # env steps run again because a particle left the block (see `forward`)
         self.mu, self.lam, self.yield_stress = ti.field(ti.f32), ti.field(ti.f32), ti.field(ti.f32)
         self.gravity = ti.Vector.field(3, ti.f32)
         fb.dense(ti.i, B).place(self.mu, self.lam, self.yield_stress, self.gravity)
@@ -101,7 +114,8 @@ class DiffMPM:
         kinds, sizes = np.asarray(kinds, np.int32), np.asarray(sizes, np.float32)
         self.prim_kind.from_numpy(kinds)
         self.prim_size.from_numpy(sizes)
-        self.prim_reach.from_numpy(primitive_reach(kinds, sizes, self.contact_margin, self.softness))
+        self.prim_reach_host = primitive_reach(kinds, sizes, self.contact_margin, self.softness)
+        self.prim_reach.from_numpy(self.prim_reach_host)
         self.prim_mu.from_numpy(np.broadcast_to(np.asarray(friction, np.float32), (self.P,)).copy())
 
     def set_primitive_poses(self, R: np.ndarray, t: np.ndarray):
@@ -109,6 +123,12 @@ class DiffMPM:
         if self.n_primitives:
             self.prim_R.from_numpy(np.ascontiguousarray(R, np.float32))
             self.prim_t.from_numpy(np.ascontiguousarray(t, np.float32))
+            # a node is within reach of a primitive at substep s when |x_node - t_s|^2 <= reach: the nodes
+            # within reach at some substep of this env step, per primitive, as [lo, hi) in grid indices
+            r = np.sqrt(self.prim_reach_host)[:, None]
+            t = np.asarray(t, np.float64)[:-1].reshape(-1, self.n_primitives, 3)
+            self.prim_reach_box = (np.floor((t.min(0) - r) * self.inv_dx).astype(int),
+                                   np.floor((t.max(0) + r) * self.inv_dx).astype(int) + 1)
 
     # ------------------------------------------------------------------ state at substep 0 / S
     def rest_state(self, x: np.ndarray) -> dict:
@@ -199,15 +219,12 @@ class DiffMPM:
         """d loss / d primitive poses of this env step: (S+1, B, P, 3, 3) and (S+1, B, P, 3)."""
         return self.prim_R.grad.to_numpy(), self.prim_t.grad.to_numpy()
 
-    # ------------------------------------------------------------------ physics
-    def active_box(self, s: int) -> tuple:
-        """The block of grid nodes the particles of substep s scatter to and gather from (the union over
-        environments). Only these are cleared and updated: the dough fills a small part of the domain."""
+    # ------------------------------------------------------------------ the blocks of nodes an env step uses
+    def particle_box(self, substeps: int) -> np.ndarray:
+        """[lo, hi) of the nodes the particles of substeps 0..substeps-1 scatter to (union over envs)."""
         self._reset_box()
-        self._grow_box(s)
-        lo, hi = self.box.to_numpy()
-        lo, hi = np.maximum(lo, 0), np.minimum(hi, self.n_grid)
-        return int(lo[0]), int(hi[0]), int(lo[1]), int(hi[1]), int(lo[2]), int(hi[2])
+        self._grow_box(substeps)
+        return self.box.to_numpy()
 
     @ti.kernel
     def _reset_box(self):
@@ -215,24 +232,59 @@ class DiffMPM:
         self.box[1] = ti.Vector([0, 0, 0])
 
     @ti.kernel
-    def _grow_box(self, s: ti.i32):
-        for b, p in ti.ndrange(self.B, self.N):
+    def _grow_box(self, substeps: ti.i32):
+        for s, b, p in ti.ndrange(substeps, self.B, self.N):
             base = ti.cast(self.x[s, b, p] * self.inv_dx - 0.5, ti.i32)
             for d in ti.static(range(3)):
                 ti.atomic_min(self.box[0][d], base[d])
                 ti.atomic_max(self.box[1][d], base[d] + 3)
 
+    def plan(self, box: np.ndarray):
+        """Take `box` ((2, 3): [lo, hi)) as the env step's active block: clip each primitive's reach to it,
+        keep the primitives that still reach a node, and map every node to the stage each contact reads."""
+        lo, hi = np.maximum(box[0], 0), np.minimum(box[1], self.n_grid)
+        self.env_box = tuple(int(v) for pair in zip(lo, hi) for v in pair)  # i0, i1, j0, j1, k0, k1
+        self.prim_boxes = []
+        if self.n_primitives:
+            boxes = np.zeros((self.P, 2, 3), np.int32)  # empty for the primitives out of reach
+            for pi in range(self.n_primitives):
+                p_lo = np.maximum(self.prim_reach_box[0][pi], lo)
+                p_hi = np.minimum(self.prim_reach_box[1][pi], hi)
+                if np.all(p_hi > p_lo):
+                    boxes[pi] = p_lo, p_hi
+                    self.prim_boxes.append((pi, tuple(int(v) for pair in zip(p_lo, p_hi) for v in pair)))
+            self.prim_box.from_numpy(boxes)
+        self._map_sources(*self.env_box)
+
+    @ti.kernel
+    def _map_sources(self, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32, k1: ti.i32):
+        for i, j, k in ti.ndrange((i0, i1), (j0, j1), (k0, k1)):
+            stage = 0  # grid_start's output
+            for pi in range(self.n_primitives):
+                self.source[pi, i, j, k] = stage
+                lo, hi = self.prim_box[pi, 0], self.prim_box[pi, 1]
+                if lo[0] <= i < hi[0] and lo[1] <= j < hi[1] and lo[2] <= k < hi[2]:
+                    stage = pi + 1
+            self.source[self.n_primitives, i, j, k] = stage
+
+    # ------------------------------------------------------------------ physics
     @ti.kernel
     def clear_grid(self, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32, k1: ti.i32):
         for b, i, j, k in ti.ndrange(self.B, (i0, i1), (j0, j1), (k0, k1)):
             self.grid_v_in[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
-            self.grid_v_out[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
             self.grid_m[b, i, j, k] = 0.0
+
+    @ti.kernel
+    def clear_grid_grads(self, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32, k1: ti.i32):
+        for b, i, j, k in ti.ndrange(self.B, (i0, i1), (j0, j1), (k0, k1)):
             self.grid_v_in.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
             self.grid_v_out.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
             self.grid_m.grad[b, i, j, k] = 0.0
-            for pi in range(self.n_primitives + 1):
-                self.grid_v_stage.grad[pi, b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+            self.grid_v_stage.grad[0, b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+            for pi in range(self.n_primitives):  # the stages each primitive writes (see _map_sources)
+                lo, hi = self.prim_box[pi, 0], self.prim_box[pi, 1]
+                if lo[0] <= i < hi[0] and lo[1] <= j < hi[1] and lo[2] <= k < hi[2]:
+                    self.grid_v_stage.grad[pi + 1, b, i, j, k] = ti.Vector.zero(ti.f32, 3)
 
     @ti.kernel
     def p2g(self, s: ti.i32):
@@ -249,18 +301,18 @@ class DiffMPM:
                 self.grid_v_in[b, base[0] + i, base[1] + j, base[2] + k] += weight * mom
                 self.grid_m[b, base[0] + i, base[1] + j, base[2] + k] += weight * self.p_mass
 
-    def grid_op(self, s: int, box: tuple):
+    def grid_op(self, s: int):
         """Momentum -> velocity, gravity, each primitive's contact in turn (substep s), walls and floor."""
-        self.grid_start(*box)
-        for pi in range(self.n_primitives):
+        self.grid_start(*self.env_box)
+        for pi, box in self.prim_boxes:
             self.grid_contact(s, pi, *box)
-        self.grid_walls(*box)
+        self.grid_walls(*self.env_box)
 
-    def grid_op_grad(self, s: int, box: tuple):
-        self.grid_walls.grad(*box)
-        for pi in reversed(range(self.n_primitives)):
+    def grid_op_grad(self, s: int):
+        self.grid_walls.grad(*self.env_box)
+        for pi, box in reversed(self.prim_boxes):
             self.grid_contact.grad(s, pi, *box)
-        self.grid_start.grad(*box)
+        self.grid_start.grad(*self.env_box)
 
     @ti.kernel
     def grid_start(self, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32, k1: ti.i32):
@@ -275,7 +327,7 @@ class DiffMPM:
     def grid_contact(self, s: ti.i32, pi: ti.i32, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32,
                      k1: ti.i32):
         for b, i, j, k in ti.ndrange(self.B, (i0, i1), (j0, j1), (k0, k1)):
-            v = self.grid_v_stage[pi, b, i, j, k]
+            v = self.grid_v_stage[self.source[pi, i, j, k], b, i, j, k]
             xg = ti.Vector([i, j, k]) * self.dx
             if self.grid_m[b, i, j, k] > self.min_node_mass and (xg - self.prim_t[s, b, pi]).norm_sqr() <= self.prim_reach[pi]:
                 v = primitive_contact(v, xg, self.prim_R[s, b, pi], self.prim_t[s, b, pi], self.prim_R[s + 1, b, pi],
@@ -286,18 +338,33 @@ class DiffMPM:
     @ti.kernel
     def grid_walls(self, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32, k1: ti.i32):
         for b, i, j, k in ti.ndrange(self.B, (i0, i1), (j0, j1), (k0, k1)):
-            self.grid_v_out[b, i, j, k] = walls(self.grid_v_stage[self.n_primitives, b, i, j, k],
-                                                ti.Vector([i, j, k]), self.bound, self.n_grid, self.sticky_floor)
+            v = self.grid_v_stage[self.source[self.n_primitives, i, j, k], b, i, j, k]
+            self.grid_v_out[b, i, j, k] = walls(v, ti.Vector([i, j, k]), self.bound, self.n_grid, self.sticky_floor)
+
+    @ti.func
+    def _g2p(self, s, b, p):
+        base, fx, w = bspline_weights(self.x[s, b, p], self.inv_dx)
+        new_v, new_C = gather(self.grid_v_out, b, base, fx, w, self.inv_dx)
+        self.v[s + 1, b, p] = new_v
+        self.C[s + 1, b, p] = new_C
+        self.x[s + 1, b, p] = ti.math.clamp(self.x[s, b, p] + self.dt * new_v, self.x_lo, self.x_hi)
+        self.F_trial[s, b, p] = (ti.Matrix.identity(ti.f32, 3) + self.dt * new_C) @ self.F[s, b, p]
 
     @ti.kernel
     def g2p(self, s: ti.i32):
         for b, p in ti.ndrange(self.B, self.N):
-            base, fx, w = bspline_weights(self.x[s, b, p], self.inv_dx)
-            new_v, new_C = gather(self.grid_v_out, b, base, fx, w, self.inv_dx)
-            self.v[s + 1, b, p] = new_v
-            self.C[s + 1, b, p] = new_C
-            self.x[s + 1, b, p] = ti.math.clamp(self.x[s, b, p] + self.dt * new_v, self.x_lo, self.x_hi)
-            self.F_trial[s, b, p] = (ti.Matrix.identity(ti.f32, 3) + self.dt * new_C) @ self.F[s, b, p]
+            self._g2p(s, b, p)
+
+    @ti.kernel
+    def _g2p_scatter_grads(self, s: ti.i32):
+        """g2p again, for its gradient only: the adjoint of the gather scatters to the grid, which on the CPU
+        is faster serially (plain adds) than as contended atomics, as p2g is."""
+        ti.loop_config(serialize=self.serial_scatter)
+        for b, p in ti.ndrange(self.B, self.N):
+            self._g2p(s, b, p)
+
+    def g2p_grad(self, s: int):
+        self._g2p_scatter_grads.grad(s)
 
     @ti.kernel
     def deform(self, s: ti.i32):
@@ -369,24 +436,38 @@ class DiffMPM:
 
     # ------------------------------------------------------------------ one env step
     def forward(self):
-        """Substeps 0..S-1 from the state at substep 0 (through the poses set for this env step)."""
-        for s in range(self.S):
-            box = self.boxes[s] = self.active_box(s)
-            self.clear_grid(*box)
-            self.p2g(s)
-            self.grid_op(s, box)
-            self.g2p(s)
-            self.deform(s)
+        """Substeps 0..S-1 from the state at substep 0 (through the poses set for this env step).
+
+        The active block is the start positions' box grown by `box_pad` cells. Should a particle leave it
+        during the env step (it would scatter to nodes nobody cleared), the step runs again over the box
+        of the whole history, grown again, until every substep's particles are inside."""
+        box = self.particle_box(1)
+        box = np.stack([box[0] - self.box_pad, box[1] + self.box_pad])
+        while True:
+            self.plan(box)
+            for s in range(self.S):
+                self.clear_grid(*self.env_box)
+                self.p2g(s)
+                self.grid_op(s)
+                self.g2p(s)
+                self.deform(s)
+            used = self.particle_box(self.S)
+            inside = np.all(used[0] >= np.maximum(box[0], 0)) and np.all(used[1] <= np.minimum(box[1], self.n_grid))
+            if inside:
+                return
+            grow = max(self.box_pad, 1)
+            box = np.stack([np.minimum(box[0], used[0]) - grow, np.maximum(box[1], used[1]) + grow])
+            self.reruns += 1
 
     def backward(self):
         """Gradients at substep 0 and of the poses from those at substep S (set_end_grads); `forward` must
         have run from the same start state (its history is what is differentiated)."""
         for s in reversed(range(self.S)):
-            box = self.boxes[s]
-            self.clear_grid(*box)  # the grid of substep s again, then its gradient
+            self.clear_grid(*self.env_box)  # the grid of substep s again, then its gradient
+            self.clear_grid_grads(*self.env_box)
             self.p2g(s)
-            self.grid_op(s, box)
+            self.grid_op(s)
             self.deform_grad(s)
-            self.g2p.grad(s)
-            self.grid_op_grad(s, box)
+            self.g2p_grad(s)
+            self.grid_op_grad(s)
             self.p2g.grad(s)

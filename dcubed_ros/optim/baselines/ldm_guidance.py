@@ -71,7 +71,8 @@ class LDMGuidance:
                 actions = self._actions(z)
                 costs = prob.costs(actions)
                 grad, = torch.autograd.grad(costs.sum(), z)
-                budget.charge(actions.detach().double().numpy(), costs.detach().double().numpy())
+                costs = costs.detach()
+                budget.charge(actions.detach().double().numpy(), costs.double().numpy())
                 z = (z - cfg.guidance_scale * grad).detach()
                 it += 1
                 if budget.record(it, total, float(costs.mean()), float(costs.min()), progress, should_stop, tau):
