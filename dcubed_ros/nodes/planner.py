@@ -1,9 +1,11 @@
 """planner node: runs a D-Cubed optimisation and publishes the open-loop trajectory.
 
-A thin shell over ``dcubed_ros.optim.planning``: one worker thread owns the simulator and runs every plan
-(the one at start-up when ``plan_on_start`` is set, and each ``dcubed_msgs/Plan`` action goal); progress
-goes to /dcubed/progress and the action feedback, the result to /dcubed/trajectory (transient local, so a
-driver started later still receives it) and to the action result, and the run's files to ``output_dir``.
+A thin shell over ``dcubed_ros.optim.planning``: one worker thread runs every plan (the one at start-up
+when ``plan_on_start`` is set, and each ``dcubed_msgs/Plan`` action goal), each in a fresh process of its
+own (``optim.plan_process``: the simulator's native library does not survive many plans in one process,
+and a crash there must not take the node down); progress goes to /dcubed/progress and the action
+feedback, the result to /dcubed/trajectory (transient local, so a driver started later still receives it)
+and to the action result, and the run's files to ``output_dir``.
 """
 import argparse
 import queue
@@ -53,7 +55,8 @@ def make_node(overrides=None):
 
     from dcubed_msgs.action import Plan as PlanAction
     from dcubed_msgs.msg import OptimisationProgress
-    from dcubed_ros.optim.planning import PlanRequest, make_plan, save_plan
+    from dcubed_ros.optim.plan_process import plan_in_subprocess
+    from dcubed_ros.optim.planning import PlanRequest
 
     class Job:
         """One optimisation for the worker: its request, how to report, and how to cancel it."""
@@ -99,7 +102,7 @@ def make_node(overrides=None):
                                goal.profile or p["profile"], int(goal.seed), int(goal.budget) or int(p["budget"]),
                                p["arch"] or None, int(p["samples"]) or None)
 
-        # ------------------------------------------------------------------ worker (owns the simulator)
+        # ------------------------------------------------------------------ worker (one plan at a time)
         def _work(self):
             while True:
                 job = self.jobs.get()
@@ -131,9 +134,10 @@ def make_node(overrides=None):
                 if job.on_progress:
                     job.on_progress(msg)
 
-            plan = make_plan(req, progress=progress, should_stop=job.cancel.is_set)
             out = Path(self.p["output_dir"]) / time.strftime(f"%Y%m%d-%H%M%S-{req.task}-{req.goal_index}")
-            files = save_plan(plan, out, float(self.p["step_duration_s"]), render=bool(self.p["render_video"]))
+            plan, files = plan_in_subprocess(
+                req, out, float(self.p["step_duration_s"]), bool(self.p["render_video"]), progress=progress,
+                should_stop=job.cancel.is_set, on_start=lambda pid: self.get_logger().info(f"planning in process {pid}"))
             job.plan, job.message = plan, (f"{'cancelled' if plan.cancelled else 'done'}: normalised improvement "
                                            f"{plan.improvement:.3f} after {plan.evaluations} rollouts; files in {out}")
             job.trajectory = self._trajectory_msg(plan)

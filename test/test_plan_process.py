@@ -1,0 +1,50 @@
+"""A plan in a process of its own: the same plan as in-process, progress and files carried back, a
+cancel honoured, errors raised with their type, and a child that dies reported without taking the
+caller down (the planner node keeps serving)."""
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from dcubed_ros.optim.plan_process import PlanningCrashed, plan_in_subprocess
+from dcubed_ros.optim.planning import PlanRequest
+
+REQ = PlanRequest("flip", 2, "dcubed", "quick", seed=0, budget=3, arch="cpu", samples=2)
+
+
+def test_plan_in_a_child_returns_progress_files_and_the_same_plan_as_in_process(tmp_path):
+    from dcubed_ros.optim.planning import make_plan
+
+    records, pids = [], []
+    plan, files = plan_in_subprocess(REQ, tmp_path / "run", render=False, progress=records.append,
+                                     on_start=pids.append)
+    assert pids and pids[0] != os.getpid()
+    assert records and records[-1].evaluations == plan.evaluations == 3
+    assert {"actions", "trajectory", "summary"} <= set(files) and all(p.exists() for p in files.values())
+    here = make_plan(REQ)
+    np.testing.assert_allclose(plan.actions, here.actions, atol=1e-6)
+    assert plan.final_distance == pytest.approx(here.final_distance, rel=1e-5)
+
+
+def test_a_cancelled_plan_still_comes_back():
+    plan, files = plan_in_subprocess(PlanRequest("flip", 2, "dcubed", "quick", budget=9, arch="cpu", samples=2),
+                                     should_stop=lambda: True)
+    assert plan.cancelled and plan.evaluations < 9 and files == {}
+
+
+def test_an_error_in_the_child_is_raised_with_its_type():
+    with pytest.raises(ValueError, match="unknown method 'nope'"):
+        plan_in_subprocess(PlanRequest("flip", 2, "nope", "quick", arch="cpu"))
+
+
+def test_a_child_that_dies_is_reported_and_the_caller_goes_on():
+    pids = []
+
+    def kill_it(rec):  # a native crash of the simulator, as seen from the parent
+        os.kill(pids[0], signal.SIGKILL)
+
+    with pytest.raises(PlanningCrashed, match="killed by SIGKILL without a result"):
+        plan_in_subprocess(REQ, progress=kill_it, on_start=pids.append)
+    plan, _ = plan_in_subprocess(REQ)  # the next plan runs as usual
+    assert plan.evaluations == 3
