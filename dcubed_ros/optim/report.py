@@ -146,9 +146,7 @@ def plot_iqm(estimates: list[dict], path) -> None:
     ax.set_xlim(0, max(0.05, max(e["hi"] for e in estimates) * 1.15))
     ax.set_xlabel("IQM of the normalised improvement (95% stratified-bootstrap CI)")
     ax.grid(axis="x", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def _grid(n: int, width: float = 4.0, height: float = 3.2):
@@ -159,6 +157,22 @@ def _grid(n: int, width: float = 4.0, height: float = 3.2):
     for ax in axes.flat[n:]:
         ax.set_visible(False)
     return plt, fig, list(axes.flat[:n])
+
+
+def _label_panel(ax, title: str, xlabel: str, ylabel: str):
+    ax.set_title(title)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+
+
+def _save(plt, fig, path, suptitle: str | None = None):
+    if suptitle:
+        fig.suptitle(suptitle)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 @lru_cache(maxsize=None)
@@ -191,15 +205,8 @@ def plot_samples(rows, path) -> bool:
             std = np.array([np.std(by_samples[k]) for k in s])
             ax.errorbar(s, mean, yerr=std, marker="o", capsize=3, label=f"{profile}, budget {budget}")
             ax.set_xticks(s)
-        ax.set_title(task.capitalize())
-        ax.set_xlabel("samples per reverse step")
-        ax.set_ylabel("normalised improvement")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle("D-Cubed: number of samples (mean ± std over runs)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+        _label_panel(ax, task.capitalize(), "samples per reverse step", "normalised improvement")
+    _save(plt, fig, path, "D-Cubed: number of samples (mean ± std over runs)")
     return True
 
 
@@ -228,9 +235,7 @@ def plot_pair(rows, methods: tuple[str, ...], title: str, path) -> bool:
     ax.set_title(f"{title}\n({_describe(setting)}; mean ± std over runs)", fontsize=10)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(plt, fig, path)
     return True
 
 
@@ -281,16 +286,10 @@ def plot_steps(rows, path) -> bool:
         for (label, t), c in curves.items():
             if t == task:
                 ax.plot(np.arange(1, len(c) + 1), c, marker=".", label=label)
-        ax.set_title(task.capitalize())
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_xlabel("optimisation step")
-        ax.set_ylabel("improvement of the in-loop cost")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle("Improvement over the diffusion steps: max(0, 1 - best cost so far / initial cost), mean over runs")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+        _label_panel(ax, task.capitalize(), "optimisation step", "improvement of the in-loop cost")
+    _save(plt, fig, path, "Improvement over the diffusion steps: max(0, 1 - best cost so far / initial cost), "
+                          "mean over runs")
     return True
 
 

@@ -304,23 +304,28 @@ def train_ldm(args) -> Path:
     zv = model.normalise(z_val.to(dev))
     print(f"play data: {data.n_steps} steps; {len(zt)} training and {len(zv)} held-out skill trajectories of "
           f"{n_tok} latents; LDM {model.n_params():,} parameters")
-    # fixed validation draws, so the curve is smooth: every held-out trajectory at a few steps
-    vgen = torch.Generator(device=dev).manual_seed(1234)
-    vi = torch.randint(0, model.n_steps, (len(zv),), device=dev, generator=vgen)
-    vnoise = torch.randn(zv.shape, device=dev, generator=vgen)
-    small = torch.full((len(zv),), 10, device=dev, dtype=torch.long)
-
     def step():
         idx = torch.randint(0, len(zt), (tcfg["batch_size"],), device=dev, generator=run.gen)
         return model.loss(zt[idx], generator=run.gen)
 
+    run.loop(step, denoising_validation(model, zv))
+    return run.path
+
+
+def denoising_validation(model, zv):
+    """The held-out denoising error of a diffusion model on clean samples zv: x0 predicted from zv noised to
+    a random step (drawn once, so the curve is smooth) and to step 10. Returns the `validate` of Run.loop."""
+    gen = torch.Generator(device=zv.device).manual_seed(1234)
+    steps = torch.randint(0, model.n_steps, (len(zv),), device=zv.device, generator=gen)
+    noise = torch.randn(zv.shape, device=zv.device, generator=gen)
+    small = torch.full((len(zv),), 10, device=zv.device, dtype=torch.long)
+
     def validate():
-        x0 = model.predict_x0(model.q_sample(zv, vi, vnoise), vi)
-        x0s = model.predict_x0(model.q_sample(zv, small, vnoise), small)
+        x0 = model.predict_x0(model.q_sample(zv, steps, noise), steps)
+        x0s = model.predict_x0(model.q_sample(zv, small, noise), small)
         return {"val_mse": ((x0 - zv) ** 2).mean().item(), "val_mse_i10": ((x0s - zv) ** 2).mean().item()}
 
-    run.loop(step, validate)
-    return run.path
+    return validate
 
 
 def train_raw_ldm(args) -> Path:
@@ -345,21 +350,12 @@ def train_raw_ldm(args) -> Path:
     print(f"play data: {data.n_steps} steps; {len(starts)} training and {len(zv)} held-out action trajectories of "
           f"{model.cfg.n_tokens} tokens of {chunk} x {A}; raw-action LDM {model.n_params():,} parameters")
     offs = torch.arange(T, device=dev)
-    vgen = torch.Generator(device=dev).manual_seed(1234)
-    vi = torch.randint(0, model.n_steps, (len(zv),), device=dev, generator=vgen)
-    vnoise = torch.randn(zv.shape, device=dev, generator=vgen)
-    small = torch.full((len(zv),), 10, device=dev, dtype=torch.long)
 
     def step():
         idx = starts[torch.randint(0, len(starts), (tcfg["batch_size"],), device=dev, generator=run.gen)]
         return model.loss(to_tokens(acts[idx[:, None] + offs], chunk), generator=run.gen)
 
-    def validate():
-        x0 = model.predict_x0(model.q_sample(zv, vi, vnoise), vi)
-        x0s = model.predict_x0(model.q_sample(zv, small, vnoise), small)
-        return {"val_mse": ((x0 - zv) ** 2).mean().item(), "val_mse_i10": ((x0s - zv) ** 2).mean().item()}
-
-    run.loop(step, validate)
+    run.loop(step, denoising_validation(model, zv))
     return run.path
 
 
