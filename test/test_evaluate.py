@@ -83,6 +83,20 @@ def test_report_draws_what_the_rows_support(tmp_path):
     assert main(["eval", "--report-only", "--out", str(tmp_path / "empty")]) == 1
 
 
+def test_report_checks_the_papers_claim_per_task():
+    rows = [_row("dcubed", "folding", s, 0.5) for s in range(2)] + [_row("mppi", "folding", s, 0.4) for s in range(2)]
+    rows += [_row("dcubed", "flip", 0, 0.2), _row("diffusion_es", "flip", 0, 0.3), _row("mppi", "flip", 0, 0.1)]
+    rows += [_row("dcubed", "flip", 0, 0.9, samples=16)]  # an ablation setting: not D-Cubed's row
+    md = report.claim_markdown(rows)
+    folding = next(line for line in md.splitlines() if line.startswith("| Folding |"))
+    flip = next(line for line in md.splitlines() if line.startswith("| Flip |"))
+    assert "0.500 (n=2)" in folding and "mppi 0.400" in folding and "| yes |" in folding
+    assert "skill_mppi, diffusion_es, ldm_guidance, grad_opt |" in folding  # what was not run is said
+    assert "0.200 (n=1)" in flip and "diffusion_es 0.300" in flip and "| no |" in flip
+    assert "on 1 of 2 tasks: the claim does not hold" in md
+    assert "holds" in report.claim_markdown([r for r in rows if r["task"] == "folding"])
+
+
 def test_iqm_is_rliables_and_by_hand():
     from rliable import metrics
 

@@ -32,6 +32,7 @@ from .evaluate import PAPER_TASK_ORDER
 METHOD_ORDER = ("dcubed", "dcubed_raw", "dcubed_grad", "diffusion_es", "ldm_guidance", "skill_mppi", "mppi",
                 "grad_opt")
 DIFFUSION_METHODS = ("dcubed", "dcubed_raw", "dcubed_grad", "diffusion_es", "ldm_guidance")
+BASELINES = ("mppi", "skill_mppi", "diffusion_es", "ldm_guidance", "grad_opt")  # the paper's table, less PPO
 SETTING_FIELDS = ("profile", "budget", "samples")
 
 
@@ -293,6 +294,41 @@ def plot_steps(rows, path) -> bool:
     return True
 
 
+def claim_markdown(rows) -> str:
+    """The paper's claim, checked on the rows: per task, D-Cubed's mean normalised improvement against each
+    baseline's, at every (profile, budget) where D-Cubed ran at its default samples. Baselines without rows
+    for a task are named, so a "yes" over a partial table is not read as more than it is."""
+    lines = ["## The paper's claim: D-Cubed's mean improvement beats every baseline's on every task", ""]
+    main = [r for r in rows if r["samples"] in (0, None)]
+    settings = sorted({(r["profile"], r["budget"]) for r in main if r["method"] == "dcubed"})
+    if not settings:
+        return "\n".join(lines + ["No dcubed rows at the default samples yet.", ""])
+    for profile, budget in settings:
+        here = [r for r in main if (r["profile"], r["budget"]) == (profile, budget)]
+        lines += [f"{profile} profile, budget {budget} (mean over goals x seeds, n runs):", "",
+                  "| task | D-Cubed | best baseline | D-Cubed beats every baseline run | baselines not run |",
+                  "|---|---|---|---|---|"]
+        wins = tasks = 0
+        for task in _tasks(here):
+            means = {m: [r["normalised_improvement"] for r in here if r["method"] == m and r["task"] == task]
+                     for m in ("dcubed",) + BASELINES}
+            d = means.pop("dcubed")
+            ran = {m: v for m, v in means.items() if v}
+            if not d or not ran:
+                continue
+            best = max(ran, key=lambda m: np.mean(ran[m]))
+            beats = all(np.mean(d) > np.mean(v) for v in ran.values())
+            tasks += 1
+            wins += beats
+            missing = ", ".join(m for m in BASELINES if m not in ran) or "–"
+            lines.append(f"| {task.capitalize()} | {np.mean(d):.3f} (n={len(d)}) | {best} {np.mean(ran[best]):.3f} "
+                         f"(n={len(ran[best])}) | {'yes' if beats else 'no'} | {missing} |")
+        lines += ["", f"D-Cubed beats every baseline run on {wins} of {tasks} tasks: the claim "
+                      f"{'holds' if wins == tasks else 'does not hold'} at this setting"
+                      f"{' (over the baselines run so far)' if wins == tasks else ''}.", ""]
+    return "\n".join(lines)
+
+
 def write_report(rows, out="docs/eval", reps: int = 5000, log=print) -> list[Path]:
     """Draw every figure the rows support into `out` and write report.md (IQM section + figure list);
     returns the paths written."""
@@ -307,7 +343,8 @@ def write_report(rows, out="docs/eval", reps: int = 5000, log=print) -> list[Pat
         estimates = iqm_estimates(rows, reps=reps)
         plot_iqm(estimates, out / "iqm.png")
         written.append(out / "iqm.png")
-        md += [iqm_markdown(estimates, reps), "![IQM](iqm.png)", "", "## Ablations and curves", ""]
+        md += [claim_markdown(rows), iqm_markdown(estimates, reps), "![IQM](iqm.png)", "",
+               "## Ablations and curves", ""]
         figures = [
             ("ablation_samples.png", "number of samples", "dcubed rows at two or more sample counts in one task",
              lambda p: plot_samples(rows, p)),
