@@ -8,8 +8,8 @@ differs is the bookkeeping autodiff needs.
     reads substep s and writes s + 1, so no value is overwritten before its gradient is taken.
   * The grid is dense and not kept: the backward pass of substep s runs p2g and the grid update of that
     substep again (cheap) before differentiating them (DiffTaichi's recompute-the-grid scheme). Only the
-    block of nodes the env step's particles touch is cleared and updated (`active_box`, one per env step,
-    checked against the particles' whole history after the step and the step re-run if they left it).
+    block of nodes the env step's particles touch is cleared and updated (one block per env step, checked
+    against the particles' whole history after the step, and the step run again if they left it: `forward`).
   * Contact is one small kernel per primitive (autodiff of one kernel over all of them took minutes to
     compile unrolled, and crashed as a loop), run only over the nodes that primitive can reach during the
     env step, and only for primitives near the dough. Primitive pi writes the node's velocity to stage
@@ -262,10 +262,14 @@ class DiffMPM:
             stage = 0  # grid_start's output
             for pi in range(self.n_primitives):
                 self.source[pi, i, j, k] = stage
-                lo, hi = self.prim_box[pi, 0], self.prim_box[pi, 1]
-                if lo[0] <= i < hi[0] and lo[1] <= j < hi[1] and lo[2] <= k < hi[2]:
+                if self.in_prim_box(pi, i, j, k):
                     stage = pi + 1
             self.source[self.n_primitives, i, j, k] = stage
+
+    @ti.func
+    def in_prim_box(self, pi, i, j, k):
+        lo, hi = self.prim_box[pi, 0], self.prim_box[pi, 1]
+        return lo[0] <= i < hi[0] and lo[1] <= j < hi[1] and lo[2] <= k < hi[2]
 
     # ------------------------------------------------------------------ physics
     @ti.kernel
@@ -282,8 +286,7 @@ class DiffMPM:
             self.grid_m.grad[b, i, j, k] = 0.0
             self.grid_v_stage.grad[0, b, i, j, k] = ti.Vector.zero(ti.f32, 3)
             for pi in range(self.n_primitives):  # the stages each primitive writes (see _map_sources)
-                lo, hi = self.prim_box[pi, 0], self.prim_box[pi, 1]
-                if lo[0] <= i < hi[0] and lo[1] <= j < hi[1] and lo[2] <= k < hi[2]:
+                if self.in_prim_box(pi, i, j, k):
                     self.grid_v_stage.grad[pi + 1, b, i, j, k] = ti.Vector.zero(ti.f32, 3)
 
     @ti.kernel
