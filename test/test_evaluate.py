@@ -20,7 +20,17 @@ def test_runner_resumes_and_tables(tmp_path):
     assert len(again) == 2 and len((tmp_path / "results.jsonl").read_text().splitlines()) == 3
     md = (tmp_path / "table.md").read_text()
     assert "| method | Flip |" in md and "| dcubed |" in md and "(n=2)" in md
-    assert "| dcubed | " in table([json.loads(lines[0])]).splitlines()[2]
+    assert "| dcubed | " in table([json.loads(lines[0])]).splitlines()[4]
+
+
+def test_table_keeps_budgets_and_sample_counts_apart():
+    rows = [_row("dcubed", "flip", 0, 0.2), _row("dcubed", "flip", 1, 0.4), _row("dcubed", "flip", 0, 0.9, samples=4),
+            _row("mppi", "flip", 0, 0.1), _row("dcubed", "flip", 0, 0.7, budget=90)]
+    md = table(rows)
+    b30, b90 = md.split("quick profile, budget 90 rollouts:")
+    assert "quick profile, budget 30 rollouts:" in b30
+    assert "| dcubed (samples default) | 0.300 ± 0.100 (n=2) |" in b30 and "| dcubed (samples 4) | 0.900" in b30
+    assert "| mppi | 0.100" in b30 and "| dcubed | 0.700 ± 0.000 (n=1) |" in b90 and "mppi" not in b90
 
 
 # --- the report ------------------------------------------------------------------------------------------

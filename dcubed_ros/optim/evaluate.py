@@ -166,20 +166,24 @@ def isolated_results(todo, run, arch, workers: int, log=print, max_crashes: int 
 
 
 def table(rows: list[dict]) -> str:
-    """Markdown: one row per method, one column per task, mean +- std of the normalised improvement."""
-    methods = sorted({r["method"] for r in rows})
+    """Markdown: per (profile, budget), one row per method, one column per task, mean +- std of the normalised
+    improvement. A method run at several sample counts gets a row per count: pooling an ablation's rows
+    into the method's own would change its mean."""
+    from .report import labelled
+
     tasks = [t for t in PAPER_TASK_ORDER if any(r["task"] == t for r in rows)]
-    lines = ["| method | " + " | ".join(t.capitalize() for t in tasks) + " |",
-             "|---|" + "---|" * len(tasks)]
-    for m in methods:
-        cells = []
-        for t in tasks:
-            v = [r["normalised_improvement"] for r in rows if r["method"] == m and r["task"] == t]
-            cells.append(f"{np.mean(v):.3f} ± {np.std(v):.3f} (n={len(v)})" if v else "–")
-        lines.append(f"| {m} | " + " | ".join(cells) + " |")
-    budgets = sorted({(r["profile"], r["budget"], r["samples"]) for r in rows})
-    lines.append("")
+    lines = []
+    for profile, budget in sorted({(r["profile"], r["budget"]) for r in rows}):
+        lines += [f"{profile} profile, budget {budget} rollouts:", "",
+                  "| method | " + " | ".join(t.capitalize() for t in tasks) + " |", "|---|" + "---|" * len(tasks)]
+        here = [r for r in rows if (r["profile"], r["budget"]) == (profile, budget)]
+        for label, group in labelled(here).items():
+            cells = []
+            for t in tasks:
+                v = [r["normalised_improvement"] for r in group if r["task"] == t]
+                cells.append(f"{np.mean(v):.3f} ± {np.std(v):.3f} (n={len(v)})" if v else "–")
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines.append("")
     lines.append("Normalised improvement max(0, (d0 - dT) / d0) of the Sinkhorn metric (p = 1, blur 1e-4), mean ± std "
-                 "over goals x seeds; (profile, budget in rollouts, samples): "
-                 + ", ".join(f"({p}, {b}, {s or 'default'})" for p, b, s in budgets) + ".")
+                 "over goals x seeds; samples: each method's profile default unless the row says otherwise.")
     return "\n".join(lines) + "\n"
