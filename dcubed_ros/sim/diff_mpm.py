@@ -37,6 +37,11 @@ STATE = ("x", "v", "C", "F", "R", "J", "V_warm")  # what a checkpoint holds (see
 PAIRS = ((0, 1), (0, 2), (1, 2))
 
 
+def _kernel_bounds(lo, hi) -> tuple:
+    """A block [lo, hi) as the kernels take it: i0, i1, j0, j1, k0, k1."""
+    return tuple(int(v) for pair in zip(lo, hi) for v in pair)
+
+
 @ti.data_oriented
 class DiffMPM:
     def __init__(self, n_envs: int, n_particles: int, n_grid: int, n_primitives: int, substeps: int, dt: float,
@@ -240,10 +245,11 @@ class DiffMPM:
                 ti.atomic_max(self.box[1][d], base[d] + 3)
 
     def plan(self, box: np.ndarray):
-        """Take `box` ((2, 3): [lo, hi)) as the env step's active block: clip each primitive's reach to it,
-        keep the primitives that still reach a node, and map every node to the stage each contact reads."""
+        """Take `box` ((2, 3): [lo, hi)) as the env step's active block: clip it to the grid and each
+        primitive's reach to it, keep the primitives that still reach a node, and map every node to the stage
+        each contact reads. Returns the clipped block (lo, hi)."""
         lo, hi = np.maximum(box[0], 0), np.minimum(box[1], self.n_grid)
-        self.env_box = tuple(int(v) for pair in zip(lo, hi) for v in pair)  # i0, i1, j0, j1, k0, k1
+        self.env_box = _kernel_bounds(lo, hi)
         self.prim_boxes = []
         if self.n_primitives:
             boxes = np.zeros((self.P, 2, 3), np.int32)  # empty for the primitives out of reach
@@ -252,9 +258,10 @@ class DiffMPM:
                 p_hi = np.minimum(self.prim_reach_box[1][pi], hi)
                 if np.all(p_hi > p_lo):
                     boxes[pi] = p_lo, p_hi
-                    self.prim_boxes.append((pi, tuple(int(v) for pair in zip(p_lo, p_hi) for v in pair)))
+                    self.prim_boxes.append((pi, _kernel_bounds(p_lo, p_hi)))
             self.prim_box.from_numpy(boxes)
         self._map_sources(*self.env_box)
+        return lo, hi
 
     @ti.kernel
     def _map_sources(self, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32, k1: ti.i32):
@@ -447,7 +454,7 @@ class DiffMPM:
         box = self.particle_box(1)
         box = np.stack([box[0] - self.box_pad, box[1] + self.box_pad])
         while True:
-            self.plan(box)
+            lo, hi = self.plan(box)
             for s in range(self.S):
                 self.clear_grid(*self.env_box)
                 self.p2g(s)
@@ -455,8 +462,7 @@ class DiffMPM:
                 self.g2p(s)
                 self.deform(s)
             used = self.particle_box(self.S)
-            inside = np.all(used[0] >= np.maximum(box[0], 0)) and np.all(used[1] <= np.minimum(box[1], self.n_grid))
-            if inside:
+            if np.all(used[0] >= lo) and np.all(used[1] <= hi):
                 return
             grow = max(self.box_pad, 1)
             box = np.stack([np.minimum(box[0], used[0]) - grow, np.maximum(box[1], used[1]) + grow])
