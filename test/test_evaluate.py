@@ -105,6 +105,8 @@ def test_report_checks_the_papers_claim_per_task():
     assert "0.200 (n=1)" in flip and "diffusion_es 0.300" in flip and "| no |" in flip
     assert "on 1 of 2 tasks: the claim does not hold" in md
     assert "holds" in report.claim_markdown([r for r in rows if r["task"] == "folding"])
+    alone = report.claim_markdown([r for r in rows if r["method"] == "dcubed"])  # nothing to compare with
+    assert "No task has both D-Cubed and baseline rows" in alone and "holds" not in alone
 
 
 def test_iqm_is_rliables_and_by_hand():

@@ -323,6 +323,9 @@ def claim_markdown(rows) -> str:
             missing = ", ".join(m for m in BASELINES if m not in ran) or "–"
             lines.append(f"| {task.capitalize()} | {np.mean(d):.3f} (n={len(d)}) | {best} {np.mean(ran[best]):.3f} "
                          f"(n={len(ran[best])}) | {'yes' if beats else 'no'} | {missing} |")
+        if not tasks:
+            lines += ["", "No task has both D-Cubed and baseline rows at this setting yet.", ""]
+            continue
         lines += ["", f"D-Cubed beats every baseline run on {wins} of {tasks} tasks: the claim "
                       f"{'holds' if wins == tasks else 'does not hold'} at this setting"
                       f"{' (over the baselines run so far)' if wins == tasks else ''}.", ""]
