@@ -175,7 +175,8 @@ def cmd_eval(args) -> int:
     tasks = list(PAPER_TASK_ORDER) if args.tasks == "all" else args.tasks.split(",")
     evaluate(methods, tasks, [int(g) for g in args.goals.split(",")], [int(s) for s in args.seeds.split(",")],
              args.budget, args.profile, args.samples, out, args.workers,
-             None if args.arch == "auto" else args.arch, ray=args.ray, ray_gpus=args.ray_gpus)
+             None if args.arch == "auto" else args.arch, ray=args.ray, ray_gpus=args.ray_gpus,
+             together=args.together)
     print((out / "table.md").read_text())
     return 0
 
@@ -250,6 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="candidates per batch for every method (0 = each method's profile default)")
     p.add_argument("--workers", type=int, default=1,
                    help="local processes running in parallel, or the CPUs of a `--ray local` instance (default: 1)")
+    p.add_argument("--together", type=int, default=4, metavar="N",
+                   help="grad_opt runs of one task go side by side in one batched simulation, N at a time: each "
+                        "gives the run it gives alone, in about half the time per run at 4 (default: 4; 1: each alone)")
     p.add_argument("--ray", metavar="ADDRESS",
                    help="run each run as a Ray remote task instead: 'auto' (the cluster of `ray start`), 'local' (a "
                         "fresh local instance) or ray://host:port; results are recorded as they complete, as locally")

@@ -100,6 +100,41 @@ def test_gradient_trajectory_optimisation_lowers_a_quadratic_and_spends_its_budg
     assert np.abs(res.actions).max() <= 1.0 and res.cost == pytest.approx(prob.cost(res.actions))
 
 
+class ToyLanes(ToyDifferentiableProblem):
+    """DifferentiableProblem(lane_goals=...)'s interface: lane l's candidates are scored against targets[l]."""
+
+    def __init__(self, targets, n_envs):
+        super().__init__(targets[0], n_envs)
+        self.targets, self.lanes = [np.asarray(t, dtype=np.float64) for t in targets], len(targets)
+        self.lane_d0_in_loop = [float((t ** 2).mean()) for t in self.targets]
+
+    def costs(self, actions):
+        a = torch.as_tensor(actions, dtype=torch.float64)
+        assert a.shape == (self.n_envs * self.lanes, self.horizon, self.action_dim)
+        self.evaluations += len(a)
+        target = torch.as_tensor(np.repeat(np.stack(self.targets), self.n_envs, axis=0))
+        return ((a - target) ** 2).mean(dim=(-2, -1))
+
+
+def test_gradient_optimisations_side_by_side_are_the_runs_one_at_a_time():
+    """Lanes of one batched problem (the evaluation's batched grad_opt cells) give exactly the runs that
+    each lane's problem and seed give alone, each within its own budget."""
+    rng = np.random.default_rng(1)
+    targets = [rng.uniform(-0.6, 0.6, (150, 16)) for _ in range(3)]
+    seeds = [4, 0, 7]
+    lanes = ToyLanes(targets, n_envs=2)
+    together = GradOpt(lanes, GradOptConfig(samples=2, budget=12)).run_lanes(seeds)
+    assert lanes.evaluations == 3 * 12
+    for target, seed, res in zip(targets, seeds, together):
+        alone = GradOpt(ToyDifferentiableProblem(target, n_envs=2), GradOptConfig(samples=2, budget=12, seed=seed)).run()
+        assert res.evaluations == alone.evaluations == 12 and res.cost == alone.cost
+        np.testing.assert_array_equal(res.actions, alone.actions)
+        assert [h.best_cost for h in res.history] == [h.best_cost for h in alone.history]
+        assert [h.improvement for h in res.history] == [h.improvement for h in alone.history]
+    with pytest.raises(ValueError, match="2 seeds for a problem of 3 lane"):
+        GradOpt(lanes, GradOptConfig(samples=2, budget=12)).run_lanes([0, 1])
+
+
 def test_classifier_guidance_lowers_the_cost_below_unguided_sampling(skills, skill_target):
     """Same seed, same samples: the guided run ends closer to the target than the unguided one."""
     costs = {}
@@ -167,20 +202,29 @@ def test_one_iteration_on_the_flip_task(flip, skills, method, budget, extra):
 @pytest.mark.parametrize("method,budget", [("grad_opt", 2), ("ldm_guidance", 2)])
 def test_the_gradient_methods_run_on_the_flip_task(skills, method, budget):
     """One real pass through the differentiable simulator: the best trajectory's recorded cost is what the
-    forward simulator gives it (the two programs agree)."""
+    forward simulator gives it (the two programs agree). grad_opt runs two lanes (goals 2 and 0) side by side,
+    as the evaluation runs its cells: each lane's cost is its own goal's."""
     from dcubed_ros.optim.problem import DifferentiableProblem
 
     cfg_cls, cls, _ = BASELINES[method]
     extra = {"reverse_steps": 2, "samples": 1} if method == "ldm_guidance" else {}
     cfg = cfg_cls(budget=budget, **extra)
     samples = cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples
-    dprob = DifferentiableProblem("flip", 2, "quick", n_envs=samples, arch="cpu")
-    check = Problem("flip", 2, "quick", n_envs=1, arch="cpu")
+    goals = [2, 0] if method == "grad_opt" else [2]
+    dprob = DifferentiableProblem("flip", 2, "quick", n_envs=samples, arch="cpu",
+                                  lane_goals=goals if len(goals) > 1 else None)
+    checks = [Problem("flip", g, "quick", n_envs=1, arch="cpu") for g in goals]
     try:
-        res = cls(dprob, cfg, skills=skills).run()
-        assert res.evaluations == dprob.evaluations == budget
-        assert res.actions.shape == (150, 16) and np.abs(res.actions).max() <= 1.0
-        assert check.evaluate(res.actions[None])[0] == pytest.approx(res.cost, rel=1e-3)
+        opt = cls(dprob, cfg, skills=skills)
+        results = opt.run_lanes([0, 1]) if len(goals) > 1 else [opt.run()]
+        assert dprob.evaluations == budget * len(goals)
+        for res, check in zip(results, checks):
+            assert res.evaluations == budget
+            assert res.actions.shape == (150, 16) and np.abs(res.actions).max() <= 1.0
+            assert check.evaluate(res.actions[None])[0] == pytest.approx(res.cost, rel=1e-3)
+        if len(goals) > 1:  # the goals differ enough that a lane scored against the other goal would show
+            assert checks[1].evaluate(results[0].actions[None])[0] != pytest.approx(results[0].cost, rel=1e-2)
     finally:
         dprob.close()
-        check.close()
+        for check in checks:
+            check.close()

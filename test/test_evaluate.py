@@ -196,3 +196,19 @@ def test_ray_fan_out_records_and_resumes(tmp_path):
     after = (tmp_path / "results.jsonl").read_text().splitlines()
     assert len(rows) == 4 and after[:3] == lines[1:] and json.loads(after[3])["goal"] == json.loads(lines[0])["goal"]
     assert json.loads(after[3])["method"] == json.loads(lines[0])["method"]
+
+
+def test_grad_opt_cells_of_a_task_are_grouped_to_run_side_by_side():
+    from dcubed_ros.optim.evaluate import work_units
+
+    keys = [RunKey(m, t, g, s, 30, 0, "quick") for s in (0, 1) for g in (0, 1) for t in ("folding", "rope")
+            for m in ("dcubed", "grad_opt")]
+    units = work_units(keys, together=4)
+    flat = [k for u in units for k in u]
+    assert len(flat) == len(keys) and set(flat) == set(keys)  # every run once
+    grouped = [u for u in units if len(u) > 1]
+    assert len(grouped) == 2 and all(len(u) == 4 and {k.method for k in u} == {"grad_opt"} for u in grouped)
+    assert all(len({k.task for k in u}) == 1 for u in grouped)
+    assert all(len(u) == 1 for u in units if u[0].method == "dcubed")
+    assert len(work_units(keys, together=3)) == 8 + 4  # 4 grad_opt cells per task: a group of 3 and one alone
+    assert all(len(u) == 1 for u in work_units(keys, together=1))

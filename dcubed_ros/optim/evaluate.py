@@ -51,6 +51,70 @@ def run_one(key: RunKey, arch: str | None = None) -> dict:
             "wall_s": time.perf_counter() - start}
 
 
+# methods whose cells of one task can share one batched simulation (GradOpt.run_lanes)
+LANE_METHODS = ("grad_opt",)
+
+
+def run_cells(keys, arch: str | None = None) -> list[dict]:
+    """Several grad_opt runs of one task (its goals x seeds) side by side in one batched differentiable
+    simulation: each row is the run of its key alone (GradOpt.run_lanes), but the cells share the simulator's
+    fixed costs, so 4 cells take ~2x one cell's time here instead of 4x (bench/bench_gradients.py: B = 4
+    against B = 1). `wall_s` is the time of the whole group; `cells_together` says how many shared it."""
+    from .baselines.grad_opt import GradOpt
+    from .planning import PlanRequest, baseline_config
+    from .problem import DifferentiableProblem, Problem
+
+    first = keys[0]
+    if any((k.method, k.task, k.budget, k.samples, k.profile) != (first.method, first.task, first.budget,
+                                                                   first.samples, first.profile) for k in keys):
+        raise ValueError("cells run together must share method, task, budget, samples and profile")
+    if first.method not in LANE_METHODS:
+        raise ValueError(f"{first.method} cannot run cells side by side (only {', '.join(LANE_METHODS)})")
+    start = time.perf_counter()
+    cfg = baseline_config(PlanRequest(first.task, first.goal, first.method, first.profile, first.seed, first.budget,
+                                      arch, first.samples or None))
+    problem = DifferentiableProblem(first.task, profile=first.profile, n_envs=cfg.samples, arch=arch,
+                                    lane_goals=[k.goal for k in keys])
+    try:
+        results = GradOpt(problem, cfg).run_lanes([k.seed for k in keys])
+    finally:
+        problem.close()
+    rows = []
+    for key, res in zip(keys, results):  # each scored as run_one scores it: the metric of the final state
+        scorer = Problem(key.task, key.goal, key.profile, n_envs=1, arch=arch)
+        try:
+            d0, dT = scorer.d0, float(scorer.metric(scorer.rollout(res.actions[None])[0]))
+        finally:
+            scorer.close()
+        rows.append({**asdict(key), "normalised_improvement": float(max(0.0, (d0 - dT) / max(d0, 1e-12))),
+                     "d0": d0, "final_distance": dT, "in_loop_cost": res.cost, "evaluations": res.evaluations,
+                     "curve": [(h.evaluations, h.best_cost) for h in res.history]})
+    wall = time.perf_counter() - start
+    return [{**row, "wall_s": wall, "cells_together": len(keys)} for row in rows]
+
+
+def work_units(todo, together: int = 4) -> list[tuple]:
+    """The runs as units of work: the cells of a LANE_METHODS method on one task (same budget, samples and
+    profile) in groups of up to `together`, every other run alone."""
+    units, groups = [], {}
+    for key in todo:
+        if key.method in LANE_METHODS and together > 1:
+            group = groups.setdefault((key.method, key.task, key.budget, key.samples, key.profile), [])
+            if not group:
+                units.append(group)
+            group.append(key)
+            if len(group) == together:
+                del groups[(key.method, key.task, key.budget, key.samples, key.profile)]
+        else:
+            units.append([key])
+    return [tuple(u) for u in units]
+
+
+def run_unit(unit, run, arch):
+    """The rows of one unit of work: run(key, arch) for a run alone, run_cells for cells together."""
+    return [run(unit[0], arch)] if len(unit) == 1 else run_cells(unit, arch)
+
+
 def load_results(path) -> list[dict]:
     path = Path(path)
     if not path.is_file():
@@ -70,13 +134,13 @@ def key_of(row: dict) -> RunKey:
     return RunKey(*(row[f] for f in RunKey.__dataclass_fields__))
 
 
-def ray_results(todo, run, arch, address: str, workers: int = 1, gpus: float = 0.0):
-    """Each run as a Ray remote task; yields the rows in the order they finish.
+def ray_results(units, run, arch, address: str, workers: int = 1, gpus: float = 0.0):
+    """Each unit of work (`work_units`) as a Ray remote task; yields the rows in the order they finish.
 
     `address` is ray.init's: 'auto' (the cluster this machine is part of), 'local' (a fresh local instance with
     `workers` CPUs, shut down afterwards) or 'ray://host:port' (Ray Client). Every node needs dcubed_ros and
     its data installed, as here. If Ray is already initialised in this process, that connection is used."""
-    if not todo:  # no Ray instance started for nothing
+    if not units:  # no Ray instance started for nothing
         return
     try:
         import ray
@@ -87,11 +151,11 @@ def ray_results(todo, run, arch, address: str, workers: int = 1, gpus: float = 0
         local = dict(num_cpus=max(1, workers), include_dashboard=False) if address == "local" else {}
         ray.init(address=address, **local)
     try:
-        remote = ray.remote(num_cpus=1, num_gpus=gpus)(run)
-        pending = [remote.remote(k, arch) for k in todo]
+        remote = ray.remote(num_cpus=1, num_gpus=gpus)(run_unit)
+        pending = [remote.remote(unit, run, arch) for unit in units]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(done[0])
+            yield from ray.get(done[0])
     finally:
         if started:
             ray.shutdown()
@@ -99,11 +163,13 @@ def ray_results(todo, run, arch, address: str, workers: int = 1, gpus: float = 0
 
 def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", samples: int = 0,
              out="docs/eval", workers: int = 1, arch: str | None = None, log=print, run=run_one,
-             ray: str | None = None, ray_gpus: float = 0.0, report: bool = True) -> list[dict]:
+             ray: str | None = None, ray_gpus: float = 0.0, report: bool = True, together: int = 4) -> list[dict]:
     """Run every missing combination; returns all result rows (old and new).
 
     `run(key, arch) -> row` does one run (run_one; tests pass a quick one). `ray`: a Ray address to fan the runs
-    out to instead of `workers` local processes. `report`: draw report.write_report()'s figures at the end."""
+    out to instead of `workers` local processes. `report`: draw report.write_report()'s figures at the end.
+    `together`: grad_opt cells of one task run side by side in one batched simulation, this many at a time
+    (run_cells; 1: each alone)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / "results.jsonl"
@@ -112,6 +178,7 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
     # seeds and goals outermost: an evaluation stopped part way has covered every method and task evenly
     todo = [RunKey(m, t, g, s, budget, samples, profile) for s in seeds for g in goals for t in tasks for m in methods]
     todo = [k for k in todo if k not in done]
+    units = work_units(todo, together)
     log(f"{len(done)} runs already in {results_path}; {len(todo)} to go" + (f" (Ray: {ray})" if ray else ""))
     with open(results_path, "a") as f:
         if results_path.stat().st_size and not results_path.read_bytes().endswith(b"\n"):
@@ -125,10 +192,10 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
                 f"{row['normalised_improvement']:.3f} ({row['evaluations']} rollouts, {row['wall_s']:.0f} s)")
 
         if ray:
-            for row in ray_results(todo, run, arch, ray, workers, ray_gpus):
+            for row in ray_results(units, run, arch, ray, workers, ray_gpus):
                 record(row)
         else:
-            for row in isolated_results(todo, run, arch, workers, log):
+            for row in isolated_results(units, run, arch, workers, log):
                 record(row)
     (out / "table.md").write_text(table(rows))
     if report:
@@ -138,31 +205,34 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
     return rows
 
 
-def isolated_results(todo, run, arch, workers: int, log=print, max_crashes: int = 2):
-    """Yield the rows of `todo`, each run in a fresh local process of its own (`workers` at a time).
+def isolated_results(units, run, arch, workers: int, log=print, max_crashes: int = 2):
+    """Yield the rows of the units of work (`work_units`), each unit in a fresh local process of its own
+    (`workers` at a time).
 
-    A process per run keeps Taichi runtimes from piling up in one process (a long evaluation in one process
-    died of a heap corruption in the native library), and a run whose process crashes costs only that run:
-    the pool is started again for the rest, and a run that crashed `max_crashes` times is left for the next
+    A process per unit keeps Taichi runtimes from piling up in one process (a long evaluation in one process
+    died of a heap corruption in the native library), and a unit whose process crashes costs only that unit:
+    the pool is started again for the rest, and a unit that crashed `max_crashes` times is left for the next
     call (the results file does not have it, so it is tried again then)."""
     ctx = multiprocessing.get_context("spawn")
     crashes: dict = {}
-    pending = list(todo)
+    pending = list(units)
     while pending:
         with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx, max_tasks_per_child=1) as pool:
-            futures = {pool.submit(run, k, arch): k for k in pending}
+            futures = {pool.submit(run_unit, unit, run, arch): unit for unit in pending}
             pending = []
             for fut in as_completed(futures):
-                key = futures[fut]
+                unit = futures[fut]
                 try:
-                    yield fut.result()
+                    yield from fut.result()
                 except BrokenProcessPool:
-                    crashes[key] = crashes.get(key, 0) + 1
-                    if crashes[key] < max_crashes:
-                        pending.append(key)
+                    crashes[unit] = crashes.get(unit, 0) + 1
+                    if crashes[unit] < max_crashes:
+                        pending.append(unit)
                     else:
-                        log(f"  {key.method} {key.task} goal {key.goal} seed {key.seed}: its process crashed "
-                            f"{crashes[key]} times; left for the next run of the evaluation")
+                        key = unit[0]
+                        log(f"  {key.method} {key.task} goal {key.goal} seed {key.seed}"
+                            + (f" and {len(unit) - 1} more cell(s)" if len(unit) > 1 else "")
+                            + f": its process crashed {crashes[unit]} times; left for the next run of the evaluation")
 
 
 def table(rows: list[dict]) -> str:

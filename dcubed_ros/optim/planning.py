@@ -121,6 +121,17 @@ def actions_from_trajectory(task: str, profile: str, names, positions) -> np.nda
     return np.clip(np.concatenate(per_hand, axis=1), -1.0, 1.0)
 
 
+def baseline_config(req: PlanRequest):
+    """A baseline's settings for `req`: its config's defaults, the profile's settings, then the request's."""
+    from .baselines import BASELINES
+
+    cfg = BASELINES[req.method][0](**optimiser_settings(req.method, req.profile))
+    cfg.seed = req.seed
+    cfg.samples = int(req.samples or cfg.samples)
+    cfg.budget = int(req.budget or cfg.budget)
+    return cfg
+
+
 def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) -> Plan:
     """Run the optimisation of `req`. `progress(record)` after every step; `should_stop()` cancels."""
     from ..skills.pretrained import load_skills
@@ -137,12 +148,9 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
         if req.budget:
             cfg.reverse_steps = cfg.steps_for_budget(int(req.budget))
         samples, needs_skills, differentiable = cfg.samples, True, False
-    else:  # a baseline: its config's defaults, the profile's settings, then the request's
-        cfg_cls, opt_cls, needs_skills = BASELINES[req.method]
-        cfg = cfg_cls(**settings)
-        cfg.seed = req.seed
-        cfg.samples = int(req.samples or cfg.samples)
-        cfg.budget = int(req.budget or cfg.budget)
+    else:
+        _, opt_cls, needs_skills = BASELINES[req.method]
+        cfg = baseline_config(req)
         samples = cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples
         differentiable = getattr(opt_cls, "differentiable", False)
     if req.method == "dcubed_raw":

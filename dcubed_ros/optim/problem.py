@@ -71,31 +71,44 @@ class Problem:
 class DifferentiableProblem:
     """The same task problem with gradients: in-loop costs as a torch function of the actions, through the
     differentiable simulator. One call of `costs` is B rollouts (a forward pass, and a backward pass when the
-    caller differentiates); the counted evaluations are what a budget is charged."""
+    caller differentiates); the counted evaluations are what a budget is charged.
+
+    `lane_goals` puts several runs of one task into one batched simulation: lane l is n_envs candidates scored
+    against goal lane_goals[l], each lane's costs computed on their own (as if it were a problem by itself),
+    so independent optimisations can share the simulator's batch (GradOpt.run_lanes)."""
 
     def __init__(self, task: str, goal_index: int = 0, profile: str = "quick", n_envs: int = 1,
-                 arch: str | None = None, goal: np.ndarray | None = None):
+                 arch: str | None = None, goal: np.ndarray | None = None, lane_goals: list[int] | None = None):
         from ..sim.differentiable import make_differentiable_simulator
 
         self.spec = get_task(task)
         self.task, self.goal_index, self.profile = task, goal_index, profile
-        self.goal = check_cloud(goal if goal is not None else goal_store.load_goal(task, goal_index, profile))
-        self.sim = make_differentiable_simulator(task, profile, n_envs=n_envs, arch=arch)
-        self.cost = ShapeCost(self.goal, self.sim.N, profile)
-        self.horizon, self.action_dim, self.n_envs = self.spec.horizon, self.sim.action_dim, n_envs
+        if lane_goals is None:
+            goals = [check_cloud(goal if goal is not None else goal_store.load_goal(task, goal_index, profile))]
+        else:
+            goals = [check_cloud(goal_store.load_goal(task, int(g), profile)) for g in lane_goals]
+        self.goal, self.lanes = goals[0], len(goals)
+        self.sim = make_differentiable_simulator(task, profile, n_envs=n_envs * self.lanes, arch=arch)
+        self.lane_costs = [ShapeCost(g, self.sim.N, profile) for g in goals]
+        self.cost = self.lane_costs[0]
+        self.horizon, self.action_dim, self.n_envs = self.spec.horizon, self.sim.action_dim, n_envs  # per lane
         self.evaluations = 0
-        self.d0_in_loop = float(self.cost.in_loop(build_scene(self.spec, profile).particles)[0])
+        start = build_scene(self.spec, profile).particles
+        self.lane_d0_in_loop = [float(c.in_loop(start)[0]) for c in self.lane_costs]
+        self.d0_in_loop = self.lane_d0_in_loop[0]
 
     def costs(self, actions):
-        """In-loop costs (B,) of actions (B, T, A) (a torch tensor, or anything array-like), from the start."""
+        """In-loop costs (lanes x n_envs,) of actions (lanes x n_envs, T, A) (a torch tensor, or anything
+        array-like), from the start; lane after lane."""
         import torch
 
         a = torch.as_tensor(actions, dtype=torch.float64)
-        if a.shape[0] != self.n_envs:
-            raise ValueError(f"this problem simulates {self.n_envs} candidates at once, got {a.shape[0]}")
+        if a.shape[0] != self.n_envs * self.lanes:
+            raise ValueError(f"this problem simulates {self.n_envs * self.lanes} candidates at once, got {a.shape[0]}")
         final = self.sim.final_particles(a)
         self.evaluations += len(a)
-        return self.cost.in_loop_torch(final)
+        n = self.n_envs
+        return torch.cat([c.in_loop_torch(final[l * n:(l + 1) * n]) for l, c in enumerate(self.lane_costs)])
 
     def evaluate(self, actions) -> np.ndarray:
         """Problem.evaluate's contract (numpy in, numpy costs out), no gradients."""

@@ -9,6 +9,7 @@ passes more on top: bench/bench_gradients.py measures it).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -34,24 +35,39 @@ class GradOpt:
             raise ValueError(f"problem simulates {problem.n_envs} trajectories, the optimiser has {self.cfg.samples}")
 
     def run(self, progress=None, should_stop=None):
+        return self.run_lanes([self.cfg.seed], progress, should_stop)[0]
+
+    def run_lanes(self, seeds, progress=None, should_stop=None) -> list:
+        """One optimisation per lane of the problem (DifferentiableProblem(lane_goals=...)), lane l from seed
+        seeds[l], each with a budget of its own, all in one batched simulation: the same runs as one at a time
+        (Adam is elementwise and the lanes' rollouts and costs do not mix), for the price of a larger batch."""
         cfg, prob = self.cfg, self.problem
-        budget = Budget(prob, cfg.budget)
-        gen = torch.Generator().manual_seed(cfg.seed)
-        init = (torch.rand((cfg.samples, prob.horizon, prob.action_dim), generator=gen, dtype=torch.float64) * 2 - 1)
-        actions = (init * cfg.init_scale).requires_grad_(True)
+        lanes, S = getattr(prob, "lanes", 1), cfg.samples
+        if len(seeds) != lanes:
+            raise ValueError(f"{len(seeds)} seeds for a problem of {lanes} lane(s)")
+        budgets = [Budget(prob if lanes == 1 else SimpleNamespace(n_envs=S, d0_in_loop=d0), cfg.budget)
+                   for d0 in getattr(prob, "lane_d0_in_loop", [None])]
+        init = [torch.rand((S, prob.horizon, prob.action_dim), generator=torch.Generator().manual_seed(int(seed)),
+                           dtype=torch.float64) * 2 - 1 for seed in seeds]
+        actions = (torch.cat(init) * cfg.init_scale).requires_grad_(True)
         opt = torch.optim.Adam([actions], lr=cfg.lr)
-        total = budget.batches_left
+        total = budgets[0].batches_left
         for it in range(1, total + 1):
-            budget.check(cfg.samples)
+            for budget in budgets:
+                budget.check(S)
             costs = prob.costs(actions)
             opt.zero_grad()
             costs.sum().backward()
             current = actions.detach().numpy().copy()
             c = costs.detach().double().numpy()
-            budget.charge(current, c)
             opt.step()
             with torch.no_grad():
                 actions.clamp_(-1.0, 1.0)
-            if budget.record(it, total, float(c.mean()), float(c.min()), progress, should_stop):
-                return budget.result(cancelled=it < total)
-        return budget.result()
+            stop = False
+            for l, budget in enumerate(budgets):
+                lane = slice(l * S, (l + 1) * S)
+                budget.charge(current[lane], c[lane])
+                stop |= budget.record(it, total, float(c[lane].mean()), float(c[lane].min()), progress, should_stop)
+            if stop:
+                return [b.result(cancelled=it < total) for b in budgets]
+        return [b.result() for b in budgets]
