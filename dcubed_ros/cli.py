@@ -145,6 +145,15 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def default_budget(profile: str) -> int:
+    """D-Cubed's rollouts in the profile: the budget every method of an evaluation gets unless told."""
+    from .optim.dcubed import DCubedConfig
+    from .optim.planning import optimiser_settings
+
+    cfg = DCubedConfig(**optimiser_settings("dcubed", profile))
+    return cfg.rollouts(cfg.reverse_steps)
+
+
 def cmd_eval(args) -> int:
     """Evaluate methods on tasks x goals x seeds at one simulator budget; resumable (results.jsonl),
     summarised as a Markdown table (table.md) and a report (report.md with the IQM of each method and its 95%
@@ -173,8 +182,9 @@ def cmd_eval(args) -> int:
         print(f"dcubed eval: unknown method(s) {', '.join(unknown)}; available: {', '.join(METHODS)}", file=sys.stderr)
         return 2
     tasks = list(PAPER_TASK_ORDER) if args.tasks == "all" else args.tasks.split(",")
+    budget = args.budget or default_budget(args.profile)
     evaluate(methods, tasks, [int(g) for g in args.goals.split(",")], [int(s) for s in args.seeds.split(",")],
-             args.budget, args.profile, args.samples, out, args.workers,
+             budget, args.profile, args.samples, out, args.workers,
              None if args.arch == "auto" else args.arch, ray=args.ray, ray_gpus=args.ray_gpus,
              together=args.together)
     print((out / "table.md").read_text())
@@ -245,8 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tasks", default="all", help="comma-separated tasks or 'all' (default)")
     p.add_argument("--goals", default="0,1", help="goal indices (default: 0,1)")
     p.add_argument("--seeds", default="0,1", help="seeds (default: 0,1)")
-    p.add_argument("--budget", type=int, default=90,
-                   help="simulator rollouts per run, equal for every method (default 90 = D-Cubed's quick 10 x (8 + 1))")
+    p.add_argument("--budget", type=int, default=0,
+                   help="simulator rollouts per run, equal for every method (default 0: D-Cubed's budget in the "
+                        "profile, reverse_steps x (samples + 1): quick 10 x (8 + 1) = 90, paper 50 x (16 + 1) = 850)")
     p.add_argument("--samples", type=int, default=0,
                    help="candidates per batch for every method (0 = each method's profile default)")
     p.add_argument("--workers", type=int, default=1,

@@ -212,3 +212,11 @@ def test_grad_opt_cells_of_a_task_are_grouped_to_run_side_by_side():
     assert all(len(u) == 1 for u in units if u[0].method == "dcubed")
     assert len(work_units(keys, together=3)) == 8 + 4  # 4 grad_opt cells per task: a group of 3 and one alone
     assert all(len(u) == 1 for u in work_units(keys, together=1))
+
+
+def test_an_evaluation_without_a_budget_gets_the_profiles_dcubed_budget():
+    """The documented full-protocol command leaves --budget out: every method then gets the paper's 850."""
+    from dcubed_ros.cli import default_budget
+
+    assert default_budget("quick") == 10 * (8 + 1)
+    assert default_budget("paper") == 50 * (16 + 1)
