@@ -3,7 +3,7 @@ planner:
   ros__parameters:
     task: folding              # one of the six tasks
     goal_index: 0              # which stored goal shape of the task
-    method: dcubed             # dcubed, dcubed_raw, dcubed_grad, mppi, skill_mppi, diffusion_es, ldm_guidance, grad_opt
+    method: dcubed             # dcubed, dcubed_raw, dcubed_grad, mppi, skill_mppi, diffusion_es, ldm_guidance, grad_opt, hold_still
     profile: quick             # quick (CPU, minutes on 2 cores) or paper (GPU, the paper's settings)
     seed: 0
     budget: 0                  # simulator rollouts; 0 = the profile's default (config/profiles.yaml: optim)

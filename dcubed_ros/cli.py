@@ -251,7 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description=cmd_eval.__doc__)
     p.add_argument("--methods", default="dcubed", help="comma-separated methods (default: dcubed): dcubed, its ablations "
                    "dcubed_raw (no skills) and dcubed_grad (extra gradient guidance), and the baselines mppi, "
-                   "skill_mppi, diffusion_es, ldm_guidance, grad_opt")
+                   "skill_mppi, diffusion_es, ldm_guidance, grad_opt; hold_still is the reference of no motion "
+                   "(what the dough does by itself, one rollout)")
     p.add_argument("--tasks", default="all", help="comma-separated tasks or 'all' (default)")
     p.add_argument("--goals", default="0,1", help="goal indices (default: 0,1)")
     p.add_argument("--seeds", default="0,1", help="seeds (default: 0,1)")
@@ -263,8 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1,
                    help="local processes running in parallel, or the CPUs of a `--ray local` instance (default: 1)")
     p.add_argument("--together", type=int, default=4, metavar="N",
-                   help="grad_opt runs of one task go side by side in one batched simulation, N at a time: each "
-                        "gives the run it gives alone, in about half the time per run at 4 (default: 4; 1: each alone)")
+                   help="grad_opt and ldm_guidance runs of one task go side by side in one batched simulation, N at a "
+                        "time: each gives the run it gives alone, in less time per run (at 4: grad_opt about half, "
+                        "ldm_guidance about 0.7; default: 4; 1: each alone)")
     p.add_argument("--ray", metavar="ADDRESS",
                    help="run each run as a Ray remote task instead: 'auto' (the cluster of `ray start`), 'local' (a "
                         "fresh local instance) or ray://host:port; results are recorded as they complete, as locally")

@@ -115,6 +115,11 @@ class ToyLanes(ToyDifferentiableProblem):
         target = torch.as_tensor(np.repeat(np.stack(self.targets), self.n_envs, axis=0))
         return ((a - target) ** 2).mean(dim=(-2, -1))
 
+    def evaluate(self, actions):
+        assert np.abs(actions).max() <= 1.0
+        with torch.no_grad():
+            return self.costs(actions).numpy()
+
 
 def test_gradient_optimisations_side_by_side_are_the_runs_one_at_a_time():
     """Lanes of one batched problem (the evaluation's batched grad_opt cells) give exactly the runs that
@@ -133,6 +138,27 @@ def test_gradient_optimisations_side_by_side_are_the_runs_one_at_a_time():
         assert [h.improvement for h in res.history] == [h.improvement for h in alone.history]
     with pytest.raises(ValueError, match="2 seeds for a problem of 3 lane"):
         GradOpt(lanes, GradOptConfig(samples=2, budget=12)).run_lanes([0, 1])
+
+
+def test_guided_samplings_side_by_side_are_the_runs_one_at_a_time(skills, skill_target):
+    """The evaluation's batched ldm_guidance cells: each lane, with its own target, seed and budget, is the run
+    its problem and seed give alone (to float rounding: the LDM and the decoder see a larger batch)."""
+    targets = [skill_target, 0.5 * skill_target]
+    seeds = [5, 2]
+    cfg = dict(samples=2, reverse_steps=4, guidance_scale=100.0, budget=6)
+    lanes = ToyLanes(targets, n_envs=2)
+    together = LDMGuidance(lanes, LDMGuidanceConfig(**cfg), skills=skills).run_lanes(seeds)
+    assert lanes.evaluations == 2 * 6
+    for target, seed, res in zip(targets, seeds, together):
+        alone = LDMGuidance(ToyDifferentiableProblem(target, n_envs=2), LDMGuidanceConfig(**cfg, seed=seed),
+                            skills=skills).run()
+        assert res.evaluations == alone.evaluations == 6  # 2 guided steps and the final samples, 2 each
+        np.testing.assert_allclose(res.actions, alone.actions, atol=1e-5)
+        np.testing.assert_allclose([h.best_cost for h in res.history], [h.best_cost for h in alone.history],
+                                   rtol=1e-5)
+    assert together[0].cost != together[1].cost  # the lanes are scored against their own targets
+    with pytest.raises(ValueError, match="1 seeds for a problem of 2 lane"):
+        LDMGuidance(lanes, LDMGuidanceConfig(**cfg), skills=skills).run_lanes([0])
 
 
 def test_classifier_guidance_lowers_the_cost_below_unguided_sampling(skills, skill_target):
@@ -199,31 +225,42 @@ def test_one_iteration_on_the_flip_task(flip, skills, method, budget, extra):
     assert np.isfinite(res.cost) and res.history[-1].best_cost == res.cost
 
 
+def test_holding_still_scores_the_dough_settling_by_itself(flip):
+    """The table's floor: the plan of no motion, at any budget one rollout, scores what the forward simulator
+    gives the zero action sequence."""
+    from dcubed_ros.optim.planning import PlanRequest, make_plan
+
+    plan = make_plan(PlanRequest("flip", 2, "hold_still", "quick", budget=30, arch="cpu"))
+    assert plan.evaluations == 1 and not plan.actions.any() and plan.actions.shape == (150, 16)
+    dT = float(flip.metric(flip.rollout(np.zeros((2, 150, 16)))[0]))
+    assert plan.final_distance == pytest.approx(dT, rel=1e-5)
+    assert plan.improvement == pytest.approx(max(0.0, (flip.d0 - dT) / flip.d0), rel=1e-5)
+
+
 @pytest.mark.parametrize("method,budget", [("grad_opt", 2), ("ldm_guidance", 2)])
 def test_the_gradient_methods_run_on_the_flip_task(skills, method, budget):
     """One real pass through the differentiable simulator: the best trajectory's recorded cost is what the
-    forward simulator gives it (the two programs agree). grad_opt runs two lanes (goals 2 and 0) side by side,
-    as the evaluation runs its cells: each lane's cost is its own goal's."""
+    forward simulator gives it (the two programs agree). Each runs two lanes (goals 2 and 0) side by side, as
+    the evaluation runs its cells: each lane's cost is its own goal's."""
     from dcubed_ros.optim.problem import DifferentiableProblem
 
     cfg_cls, cls, _ = BASELINES[method]
     extra = {"reverse_steps": 2, "samples": 1} if method == "ldm_guidance" else {}
     cfg = cfg_cls(budget=budget, **extra)
     samples = cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples
-    goals = [2, 0] if method == "grad_opt" else [2]
-    dprob = DifferentiableProblem("flip", 2, "quick", n_envs=samples, arch="cpu",
-                                  lane_goals=goals if len(goals) > 1 else None)
+    goals = [2, 0]
+    dprob = DifferentiableProblem("flip", 2, "quick", n_envs=samples, arch="cpu", lane_goals=goals)
     checks = [Problem("flip", g, "quick", n_envs=1, arch="cpu") for g in goals]
     try:
         opt = cls(dprob, cfg, skills=skills)
-        results = opt.run_lanes([0, 1]) if len(goals) > 1 else [opt.run()]
+        results = opt.run_lanes([0, 1])
         assert dprob.evaluations == budget * len(goals)
         for res, check in zip(results, checks):
             assert res.evaluations == budget
             assert res.actions.shape == (150, 16) and np.abs(res.actions).max() <= 1.0
             assert check.evaluate(res.actions[None])[0] == pytest.approx(res.cost, rel=1e-3)
-        if len(goals) > 1:  # the goals differ enough that a lane scored against the other goal would show
-            assert checks[1].evaluate(results[0].actions[None])[0] != pytest.approx(results[0].cost, rel=1e-2)
+        # the goals differ enough that a lane scored against the other goal would show
+        assert checks[1].evaluate(results[0].actions[None])[0] != pytest.approx(results[0].cost, rel=1e-2)
     finally:
         dprob.close()
         for check in checks:

@@ -97,11 +97,13 @@ def test_report_checks_the_papers_claim_per_task():
     rows = [_row("dcubed", "folding", s, 0.5) for s in range(2)] + [_row("mppi", "folding", s, 0.4) for s in range(2)]
     rows += [_row("dcubed", "flip", 0, 0.2), _row("diffusion_es", "flip", 0, 0.3), _row("mppi", "flip", 0, 0.1)]
     rows += [_row("dcubed", "flip", 0, 0.9, samples=16)]  # an ablation setting: not D-Cubed's row
+    rows += [_row("hold_still", "folding", 0, 0.6)]  # the no-motion floor: shown, but no baseline
     md = report.claim_markdown(rows)
     folding = next(line for line in md.splitlines() if line.startswith("| Folding |"))
     flip = next(line for line in md.splitlines() if line.startswith("| Flip |"))
     assert "0.500 (n=2)" in folding and "mppi 0.400" in folding and "| yes |" in folding
-    assert "skill_mppi, diffusion_es, ldm_guidance, grad_opt |" in folding  # what was not run is said
+    assert "skill_mppi, diffusion_es, ldm_guidance, grad_opt | 0.600 |" in folding  # what was not run is said
+    assert flip.endswith("| – |")  # no hold_still row for Flip
     assert "0.200 (n=1)" in flip and "diffusion_es 0.300" in flip and "| no |" in flip
     assert "on 1 of 2 tasks: the claim does not hold" in md
     assert "holds" in report.claim_markdown([r for r in rows if r["task"] == "folding"])
@@ -198,19 +200,20 @@ def test_ray_fan_out_records_and_resumes(tmp_path):
     assert json.loads(after[3])["method"] == json.loads(lines[0])["method"]
 
 
-def test_grad_opt_cells_of_a_task_are_grouped_to_run_side_by_side():
+def test_gradient_cells_of_a_task_are_grouped_to_run_side_by_side():
     from dcubed_ros.optim.evaluate import work_units
 
     keys = [RunKey(m, t, g, s, 30, 0, "quick") for s in (0, 1) for g in (0, 1) for t in ("folding", "rope")
-            for m in ("dcubed", "grad_opt")]
+            for m in ("dcubed", "grad_opt", "ldm_guidance")]
     units = work_units(keys, together=4)
     flat = [k for u in units for k in u]
     assert len(flat) == len(keys) and set(flat) == set(keys)  # every run once
     grouped = [u for u in units if len(u) > 1]
-    assert len(grouped) == 2 and all(len(u) == 4 and {k.method for k in u} == {"grad_opt"} for u in grouped)
-    assert all(len({k.task for k in u}) == 1 for u in grouped)
+    assert len(grouped) == 4 and all(len(u) == 4 for u in grouped)
+    assert all(len({k.task for k in u}) == 1 and len({k.method for k in u}) == 1 for u in grouped)
+    assert {u[0].method for u in grouped} == {"grad_opt", "ldm_guidance"}
     assert all(len(u) == 1 for u in units if u[0].method == "dcubed")
-    assert len(work_units(keys, together=3)) == 8 + 4  # 4 grad_opt cells per task: a group of 3 and one alone
+    assert len(work_units(keys, together=3)) == 8 + 2 * 4  # 4 cells per method and task: a group of 3 and one alone
     assert all(len(u) == 1 for u in work_units(keys, together=1))
 
 

@@ -51,16 +51,18 @@ def run_one(key: RunKey, arch: str | None = None) -> dict:
             "wall_s": time.perf_counter() - start}
 
 
-# methods whose cells of one task can share one batched simulation (GradOpt.run_lanes)
-LANE_METHODS = ("grad_opt",)
+# methods whose cells of one task can share one batched simulation (their run_lanes)
+LANE_METHODS = ("grad_opt", "ldm_guidance")
 
 
 def run_cells(keys, arch: str | None = None) -> list[dict]:
-    """Several grad_opt runs of one task (its goals x seeds) side by side in one batched differentiable
-    simulation: each row is the run of its key alone (GradOpt.run_lanes), but the cells share the simulator's
-    fixed costs, so 4 cells take ~2x one cell's time here instead of 4x (bench/bench_gradients.py: B = 4
-    against B = 1). `wall_s` is the time of the whole group; `cells_together` says how many shared it."""
-    from .baselines.grad_opt import GradOpt
+    """Several grad_opt or ldm_guidance runs of one task (its goals x seeds) side by side in one batched
+    differentiable simulation: each row is the run of its key alone (run_lanes), but the cells share the
+    simulator's fixed costs, so 4 grad_opt cells take ~2x one cell's time here instead of 4x
+    (bench/bench_gradients.py: B = 4 against B = 1). `wall_s` is the time of the whole group; `cells_together`
+    says how many shared it."""
+    from ..skills.pretrained import load_skills
+    from .baselines import BASELINES
     from .planning import PlanRequest, baseline_config
     from .problem import DifferentiableProblem, Problem
 
@@ -73,10 +75,13 @@ def run_cells(keys, arch: str | None = None) -> list[dict]:
     start = time.perf_counter()
     cfg = baseline_config(PlanRequest(first.task, first.goal, first.method, first.profile, first.seed, first.budget,
                                       arch, first.samples or None))
-    problem = DifferentiableProblem(first.task, profile=first.profile, n_envs=cfg.samples, arch=arch,
+    _, opt_cls, needs_skills = BASELINES[first.method]
+    skills = load_skills(first.profile) if needs_skills else None
+    samples = cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples
+    problem = DifferentiableProblem(first.task, profile=first.profile, n_envs=samples, arch=arch,
                                     lane_goals=[k.goal for k in keys])
     try:
-        results = GradOpt(problem, cfg).run_lanes([k.seed for k in keys])
+        results = opt_cls(problem, cfg, skills=skills).run_lanes([k.seed for k in keys])
     finally:
         problem.close()
     rows = []
@@ -168,8 +173,8 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
 
     `run(key, arch) -> row` does one run (run_one; tests pass a quick one). `ray`: a Ray address to fan the runs
     out to instead of `workers` local processes. `report`: draw report.write_report()'s figures at the end.
-    `together`: grad_opt cells of one task run side by side in one batched simulation, this many at a time
-    (run_cells; 1: each alone)."""
+    `together`: grad_opt and ldm_guidance cells of one task run side by side in one batched simulation, this
+    many at a time (run_cells; 1: each alone)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / "results.jsonl"
@@ -256,4 +261,7 @@ def table(rows: list[dict]) -> str:
         lines.append("")
     lines.append("Normalised improvement max(0, (d0 - dT) / d0) of the Sinkhorn metric (p = 1, blur 1e-4), mean ± std "
                  "over goals x seeds; samples: each method's profile default unless the row says otherwise.")
+    if any(r["method"] == "hold_still" for r in rows):
+        lines.append("hold_still is no optimiser: the hand does not move, and the row is what the dough's settling "
+                     "alone scores, the floor every method has to beat.")
     return "\n".join(lines) + "\n"

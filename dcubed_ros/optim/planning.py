@@ -25,9 +25,10 @@ from ..sim.hand_rig import HandRig
 from ..sim.tasks import build_scene, get_task
 from .problem import Problem
 
-# D-Cubed and its ablations (over raw actions instead of skills; with extra gradient guidance), then the baselines
+# D-Cubed and its ablations (over raw actions instead of skills; with extra gradient guidance), the baselines,
+# then the reference of no motion
 DCUBED_VARIANTS = ("dcubed", "dcubed_raw", "dcubed_grad")
-METHODS = DCUBED_VARIANTS + ("mppi", "skill_mppi", "diffusion_es", "ldm_guidance", "grad_opt")
+METHODS = DCUBED_VARIANTS + ("mppi", "skill_mppi", "diffusion_es", "ldm_guidance", "grad_opt", "hold_still")
 BASE_NAMES = ("base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz")
 
 

@@ -30,7 +30,7 @@ from .evaluate import PAPER_TASK_ORDER
 
 # Methods in the order figures and tables list them; others follow alphabetically.
 METHOD_ORDER = ("dcubed", "dcubed_raw", "dcubed_grad", "diffusion_es", "ldm_guidance", "skill_mppi", "mppi",
-                "grad_opt")
+                "grad_opt", "hold_still")
 DIFFUSION_METHODS = ("dcubed", "dcubed_raw", "dcubed_grad", "diffusion_es", "ldm_guidance")
 BASELINES = ("mppi", "skill_mppi", "diffusion_es", "ldm_guidance", "grad_opt")  # the paper's table, less PPO
 SETTING_FIELDS = ("profile", "budget", "samples")
@@ -298,7 +298,8 @@ def claim_markdown(rows) -> str:
     """The paper's claim, checked on the rows: per task, D-Cubed's mean normalised improvement against each
     baseline's, at every (profile, budget) where D-Cubed ran at its default samples. Baselines without rows
     for a task are named, so a "yes" over a partial table is not read as more than it is."""
-    lines = ["## The paper's claim: D-Cubed's mean improvement beats every baseline's on every task", ""]
+    lines = ["## The paper's claim: D-Cubed's mean improvement beats every baseline's on every task", "",
+             "No motion: hold_still's mean, the dough settling by itself (the floor), where it was run.", ""]
     main = [r for r in rows if r["samples"] in (0, None)]
     settings = sorted({(r["profile"], r["budget"]) for r in main if r["method"] == "dcubed"})
     if not settings:
@@ -306,8 +307,8 @@ def claim_markdown(rows) -> str:
     for profile, budget in settings:
         here = [r for r in main if (r["profile"], r["budget"]) == (profile, budget)]
         lines += [f"{profile} profile, budget {budget} (mean over goals x seeds, n runs):", "",
-                  "| task | D-Cubed | best baseline | D-Cubed beats every baseline run | baselines not run |",
-                  "|---|---|---|---|---|"]
+                  "| task | D-Cubed | best baseline | D-Cubed beats every baseline run | baselines not run | no motion |",
+                  "|---|---|---|---|---|---|"]
         wins = tasks = 0
         for task in _tasks(here):
             means = {m: [r["normalised_improvement"] for r in here if r["method"] == m and r["task"] == task]
@@ -321,8 +322,10 @@ def claim_markdown(rows) -> str:
             tasks += 1
             wins += beats
             missing = ", ".join(m for m in BASELINES if m not in ran) or "–"
+            still = [r["normalised_improvement"] for r in here if r["method"] == "hold_still" and r["task"] == task]
             lines.append(f"| {task.capitalize()} | {np.mean(d):.3f} (n={len(d)}) | {best} {np.mean(ran[best]):.3f} "
-                         f"(n={len(ran[best])}) | {'yes' if beats else 'no'} | {missing} |")
+                         f"(n={len(ran[best])}) | {'yes' if beats else 'no'} | {missing} | "
+                         f"{f'{np.mean(still):.3f}' if still else '–'} |")
         if not tasks:
             lines += ["", "No task has both D-Cubed and baseline rows at this setting yet.", ""]
             continue

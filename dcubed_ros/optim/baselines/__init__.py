@@ -3,6 +3,7 @@
 `differentiable = True` get a DifferentiableProblem (gradients through the simulator)."""
 from .diffusion_es import DiffusionES, DiffusionESConfig
 from .grad_opt import GradOpt, GradOptConfig
+from .hold_still import HoldStill, HoldStillConfig
 from .ldm_guidance import LDMGuidance, LDMGuidanceConfig
 from .mppi import MPPI, MPPIConfig
 from .skill_mppi import SkillMPPI, SkillMPPIConfig
@@ -14,4 +15,5 @@ BASELINES = {
     "diffusion_es": (DiffusionESConfig, DiffusionES, True),
     "ldm_guidance": (LDMGuidanceConfig, LDMGuidance, True),  # needs gradients: a DifferentiableProblem
     "grad_opt": (GradOptConfig, GradOpt, False),  # needs gradients: a DifferentiableProblem
+    "hold_still": (HoldStillConfig, HoldStill, False),  # the table's reference: no motion at all
 }

@@ -7,6 +7,7 @@ at most the budget, and exactly the budget when it is a multiple of the batch si
 from __future__ import annotations
 
 import time
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -67,6 +68,30 @@ class Budget:
 
     def result(self, cancelled: bool = False) -> Result:
         return Result(self.best_actions, self.best_cost, self.evaluations, self.history, cancelled)
+
+
+def lane_budgets(problem, budget: int, seeds) -> list[Budget]:
+    """One Budget per lane of a problem (DifferentiableProblem(lane_goals=...) runs several optimisations of a
+    task in one batched simulation): each charged its own lane's n_envs rollouts, against its own d0."""
+    lanes = getattr(problem, "lanes", 1)
+    if len(seeds) != lanes:
+        raise ValueError(f"{len(seeds)} seeds for a problem of {lanes} lane(s)")
+    if lanes == 1:
+        return [Budget(problem, budget)]
+    return [Budget(SimpleNamespace(n_envs=problem.n_envs, d0_in_loop=d0), budget) for d0 in problem.lane_d0_in_loop]
+
+
+def charge_lanes(budgets, actions, costs, step: int, total: int, progress=None, should_stop=None,
+                 diffusion_step: int = 0) -> bool:
+    """Charge each lane's budget the rollouts of its slice of the batch (actions, costs: lanes x n, lane after
+    lane) and record the iteration; True when the caller should stop."""
+    n, stop = len(actions) // len(budgets), False
+    for l, budget in enumerate(budgets):
+        lane = slice(l * n, (l + 1) * n)
+        budget.charge(actions[lane], costs[lane])
+        stop |= budget.record(step, total, float(np.mean(costs[lane])), float(np.min(costs[lane])), progress,
+                              should_stop, diffusion_step)
+    return stop
 
 
 def softmin_weights(costs: np.ndarray, temperature: float) -> np.ndarray:

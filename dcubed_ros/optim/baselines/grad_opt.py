@@ -9,12 +9,10 @@ passes more on top: bench/bench_gradients.py measures it).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from types import SimpleNamespace
-
 import numpy as np
 import torch
 
-from .base import Budget
+from .base import charge_lanes, lane_budgets
 
 
 @dataclass
@@ -42,11 +40,8 @@ class GradOpt:
         seeds[l], each with a budget of its own, all in one batched simulation: the same runs as one at a time
         (Adam is elementwise and the lanes' rollouts and costs do not mix), for the price of a larger batch."""
         cfg, prob = self.cfg, self.problem
-        lanes, S = getattr(prob, "lanes", 1), cfg.samples
-        if len(seeds) != lanes:
-            raise ValueError(f"{len(seeds)} seeds for a problem of {lanes} lane(s)")
-        budgets = [Budget(prob if lanes == 1 else SimpleNamespace(n_envs=S, d0_in_loop=d0), cfg.budget)
-                   for d0 in getattr(prob, "lane_d0_in_loop", [None])]
+        S = cfg.samples
+        budgets = lane_budgets(prob, cfg.budget, seeds)
         init = [torch.rand((S, prob.horizon, prob.action_dim), generator=torch.Generator().manual_seed(int(seed)),
                            dtype=torch.float64) * 2 - 1 for seed in seeds]
         actions = (torch.cat(init) * cfg.init_scale).requires_grad_(True)
@@ -63,11 +58,6 @@ class GradOpt:
             opt.step()
             with torch.no_grad():
                 actions.clamp_(-1.0, 1.0)
-            stop = False
-            for l, budget in enumerate(budgets):
-                lane = slice(l * S, (l + 1) * S)
-                budget.charge(current[lane], c[lane])
-                stop |= budget.record(it, total, float(c[lane].mean()), float(c[lane].min()), progress, should_stop)
-            if stop:
+            if charge_lanes(budgets, current, c, it, total, progress, should_stop):
                 return [b.result(cancelled=it < total) for b in budgets]
         return [b.result() for b in budgets]

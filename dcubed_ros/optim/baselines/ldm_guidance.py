@@ -5,7 +5,7 @@ Diffuser's guided sampling, with the simulator as the classifier: before each re
 part, z <- z - gamma * d cost(decode(z)) / dz, the gradient flowing through the skill decoder and the
 differentiable simulator (gamma = 1e-4 in the paper). B samples are guided side by side; the lowest-cost
 trajectory evaluated is returned. Each guided step costs B rollouts (forward + backward), the final
-samples B more.
+samples B more. Several runs of a task can share one batch (`run_lanes`).
 """
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ import torch
 
 from ..dcubed import strided_schedule
 from ..latents import latents_to_actions_torch
-from .base import Budget
+from .base import charge_lanes, lane_budgets
 
 
 @dataclass
@@ -56,35 +56,47 @@ class LDMGuidance:
         return latents_to_actions_torch(self.skills, z, self.fixed_base)
 
     def run(self, progress=None, should_stop=None):
+        return self.run_lanes([self.cfg.seed], progress, should_stop)[0]
+
+    def run_lanes(self, seeds, progress=None, should_stop=None) -> list:
+        """One guided sampling per lane of the problem (DifferentiableProblem(lane_goals=...)), lane l from seed
+        seeds[l] with a budget of its own, all lanes' samples in one batch: each lane draws its noise from its
+        own generator and the lanes' rollouts and costs do not mix, so each run is the one it gives alone."""
         cfg, sk, prob = self.cfg, self.skills, self.problem
-        budget = Budget(prob, cfg.budget)
-        gen = torch.Generator(device=sk.device).manual_seed(cfg.seed)
+        budgets = lane_budgets(prob, cfg.budget, seeds)
+        gens = [torch.Generator(device=sk.device).manual_seed(int(seed)) for seed in seeds]
+        shape = (self.B, self.n_hands, sk.n_latents, sk.latent_dim)  # per lane
+
+        def noise():
+            return torch.cat([torch.randn(shape, generator=g, device=sk.device) for g in gens])
+
         taus, coefs = strided_schedule(sk.ldm.alphas_cumprod, cfg.reverse_steps)
-        shape = (self.B, self.n_hands, sk.n_latents, sk.latent_dim)
-        z = torch.randn(shape, generator=gen, device=sk.device)
+        z = noise()
         first_guided = len(taus) - cfg.guided_steps()
         total = cfg.guided_steps() + 1
         it = 0
         for k, (tau, (c_x0, c_xt, var)) in enumerate(zip(taus, coefs)):
             if k >= first_guided:  # guidance: one gradient step on the cost of the decoded latents
+                for budget in budgets:
+                    budget.check(self.B)
                 z = z.detach().requires_grad_(True)
                 actions = self._actions(z)
                 costs = prob.costs(actions)
                 grad, = torch.autograd.grad(costs.sum(), z)
-                costs = costs.detach()
-                budget.charge(actions.detach().double().numpy(), costs.double().numpy())
                 z = (z - cfg.guidance_scale * grad).detach()
                 it += 1
-                if budget.record(it, total, float(costs.mean()), float(costs.min()), progress, should_stop, tau):
-                    return budget.result(cancelled=True)
+                if charge_lanes(budgets, actions.detach().double().numpy(), costs.detach().double().numpy(), it,
+                                total, progress, should_stop, tau):
+                    return [b.result(cancelled=True) for b in budgets]
             with torch.no_grad():
                 flat = z.reshape(-1, *shape[2:])
                 x0 = sk.ldm.predict_x0(flat, tau, cfg.clip_x0)
-                z = (c_x0 * x0 + c_xt * flat).reshape(shape)
+                z = (c_x0 * x0 + c_xt * flat).reshape(z.shape)
                 if k + 1 < len(taus):
-                    z = z + (var ** 0.5) * torch.randn(shape, generator=gen, device=sk.device)
+                    z = z + (var ** 0.5) * noise()
+        for budget in budgets:
+            budget.check(self.B)
         with torch.no_grad():
-            actions = self._actions(z).double().numpy()
-        costs = budget.evaluate(actions)
-        budget.record(total, total, float(costs.mean()), float(costs.min()), progress, None, 0)
-        return budget.result()
+            actions = np.clip(self._actions(z).double().numpy(), -1.0, 1.0)
+        charge_lanes(budgets, actions, prob.evaluate(actions), total, total, progress, None, 0)
+        return [b.result() for b in budgets]
