@@ -10,7 +10,7 @@ from dcubed_ros.optim.baselines import BASELINES, DiffusionES, DiffusionESConfig
     LDMGuidanceConfig, MPPI, MPPIConfig, SkillMPPI, SkillMPPIConfig
 from dcubed_ros.optim.baselines.base import Budget, BudgetExceeded
 from dcubed_ros.optim.latents import latents_to_actions
-from dcubed_ros.optim.planning import METHODS, optimiser_settings
+from dcubed_ros.optim.planning import METHODS, baseline_batch, optimiser_settings
 from dcubed_ros.optim.problem import Problem
 from dcubed_ros.skills.pretrained import load_skills
 
@@ -204,7 +204,7 @@ def test_the_planner_knows_every_baseline_and_its_profile_settings():
         assert method in METHODS
         for profile in ("quick", "paper"):
             cfg = cfg_cls(**optimiser_settings(method, profile))
-            assert cfg.budget >= (cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples)
+            assert cfg.budget >= baseline_batch(cfg)
 
 
 @pytest.fixture(scope="module")
@@ -247,7 +247,7 @@ def test_the_gradient_methods_run_on_the_flip_task(skills, method, budget):
     cfg_cls, cls, _ = BASELINES[method]
     extra = {"reverse_steps": 2, "samples": 1} if method == "ldm_guidance" else {}
     cfg = cfg_cls(budget=budget, **extra)
-    samples = cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples
+    samples = baseline_batch(cfg)
     goals = [2, 0]
     dprob = DifferentiableProblem("flip", 2, "quick", n_envs=samples, arch="cpu", lane_goals=goals)
     checks = [Problem("flip", g, "quick", n_envs=1, arch="cpu") for g in goals]

@@ -63,7 +63,7 @@ def run_cells(keys, arch: str | None = None) -> list[dict]:
     says how many shared it."""
     from ..skills.pretrained import load_skills
     from .baselines import BASELINES
-    from .planning import PlanRequest, baseline_config
+    from .planning import PlanRequest, baseline_batch, baseline_config
     from .problem import DifferentiableProblem, Problem
 
     first = keys[0]
@@ -77,8 +77,7 @@ def run_cells(keys, arch: str | None = None) -> list[dict]:
                                       arch, first.samples or None))
     _, opt_cls, needs_skills = BASELINES[first.method]
     skills = load_skills(first.profile) if needs_skills else None
-    samples = cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples
-    problem = DifferentiableProblem(first.task, profile=first.profile, n_envs=samples, arch=arch,
+    problem = DifferentiableProblem(first.task, profile=first.profile, n_envs=baseline_batch(cfg), arch=arch,
                                     lane_goals=[k.goal for k in keys])
     try:
         results = opt_cls(problem, cfg, skills=skills).run_lanes([k.seed for k in keys])

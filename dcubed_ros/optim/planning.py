@@ -133,6 +133,12 @@ def baseline_config(req: PlanRequest):
     return cfg
 
 
+def baseline_batch(cfg) -> int:
+    """How many candidates a baseline's problem simulates at once: its batch_size() where B follows from the
+    budget (the guided LDM), else its samples."""
+    return cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples
+
+
 def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) -> Plan:
     """Run the optimisation of `req`. `progress(record)` after every step; `should_stop()` cancels."""
     from ..skills.pretrained import load_skills
@@ -152,7 +158,7 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
     else:
         _, opt_cls, needs_skills = BASELINES[req.method]
         cfg = baseline_config(req)
-        samples = cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples
+        samples = baseline_batch(cfg)
         differentiable = getattr(opt_cls, "differentiable", False)
     if req.method == "dcubed_raw":
         skills = load_raw_actions(req.profile)  # the ablation's diffusion model over raw actions

@@ -9,6 +9,7 @@ passes more on top: bench/bench_gradients.py measures it).
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import numpy as np
 import torch
 
