@@ -161,6 +161,37 @@ def test_guided_samplings_side_by_side_are_the_runs_one_at_a_time(skills, skill_
         LDMGuidance(lanes, LDMGuidanceConfig(**cfg), skills=skills).run_lanes([0])
 
 
+@pytest.mark.parametrize("method,cfg", [("grad_opt", dict(samples=2, budget=12)),
+                                        ("ldm_guidance", dict(samples=2, reverse_steps=6, guidance_scale=100.0, budget=8))])
+def test_a_group_cut_off_part_way_carries_on_where_it_stopped(method, cfg, skills, skill_target, tmp_path):
+    """The evaluation's hours-long gradient groups survive the end of a sitting: stopped after its second
+    iteration, a group started again from its state file spends only the rest of its budget and ends with
+    exactly the runs of a group that was never stopped."""
+    cfg_cls, cls, _ = BASELINES[method]
+    targets, seeds = [skill_target, 0.5 * skill_target], [3, 1]
+    state = tmp_path / "partial" / "group.pt"
+    straight = cls(ToyLanes(targets, n_envs=2), cfg_cls(**cfg), skills=skills).run_lanes(seeds)
+    iterations = []
+    first = cls(ToyLanes(targets, n_envs=2), cfg_cls(**cfg), skills=skills).run_lanes(
+        seeds, progress=lambda rec: iterations.append(rec.step), should_stop=lambda: len(iterations) >= 4,
+        state_path=state)
+    assert all(r.cancelled and r.evaluations == 2 * 2 for r in first) and state.is_file()
+    rest = ToyLanes(targets, n_envs=2)
+    resumed = cls(rest, cfg_cls(**cfg), skills=skills).run_lanes(seeds, state_path=state)
+    assert rest.evaluations == 2 * (cfg["budget"] - 2 * 2)  # nothing done twice
+    for a, b in zip(resumed, straight):
+        assert not a.cancelled and a.evaluations == b.evaluations == cfg["budget"]
+        np.testing.assert_array_equal(a.actions, b.actions)
+        assert [h.best_cost for h in a.history] == [h.best_cost for h in b.history]
+        assert [h.step for h in a.history] == [h.step for h in b.history]
+    with pytest.raises(ValueError, match="another run .*seeds"):  # the state of other seeds is not carried on
+        cls(ToyLanes(targets, n_envs=2), cfg_cls(**cfg), skills=skills).run_lanes([3, 2], state_path=state)
+    state.write_bytes(b"cut short")  # a damaged file: a warning, and the group runs from the beginning
+    with pytest.warns(UserWarning, match="unreadable saved state"):
+        again = cls(ToyLanes(targets, n_envs=2), cfg_cls(**cfg), skills=skills).run_lanes(seeds, state_path=state)
+    np.testing.assert_array_equal(again[0].actions, straight[0].actions)
+
+
 def test_classifier_guidance_lowers_the_cost_below_unguided_sampling(skills, skill_target):
     """Same seed, same samples: the guided run ends closer to the target than the unguided one."""
     costs = {}
@@ -238,10 +269,11 @@ def test_holding_still_scores_the_dough_settling_by_itself(flip):
 
 
 @pytest.mark.parametrize("method,budget", [("grad_opt", 2), ("ldm_guidance", 2)])
-def test_the_gradient_methods_run_on_the_flip_task(skills, method, budget):
+def test_the_gradient_methods_run_on_the_flip_task(skills, method, budget, tmp_path):
     """One real pass through the differentiable simulator: the best trajectory's recorded cost is what the
     forward simulator gives it (the two programs agree). Each runs two lanes (goals 2 and 0) side by side, as
-    the evaluation runs its cells: each lane's cost is its own goal's."""
+    the evaluation runs its cells: each lane's cost is its own goal's; and as the evaluation carries on a
+    group cut off by the end of a sitting: stopped after its first iteration, carried on from its state file."""
     from dcubed_ros.optim.problem import DifferentiableProblem
 
     cfg_cls, cls, _ = BASELINES[method]
@@ -252,9 +284,12 @@ def test_the_gradient_methods_run_on_the_flip_task(skills, method, budget):
     dprob = DifferentiableProblem("flip", 2, "quick", n_envs=samples, arch="cpu", lane_goals=goals)
     checks = [Problem("flip", g, "quick", n_envs=1, arch="cpu") for g in goals]
     try:
-        opt = cls(dprob, cfg, skills=skills)
-        results = opt.run_lanes([0, 1])
-        assert dprob.evaluations == budget * len(goals)
+        state, records = tmp_path / "group.pt", []
+        first = cls(dprob, cfg, skills=skills).run_lanes([0, 1], progress=records.append,
+                                                         should_stop=lambda: len(records) == len(goals), state_path=state)
+        assert all(r.cancelled for r in first) and dprob.evaluations == samples * len(goals)
+        results = cls(dprob, cfg, skills=skills).run_lanes([0, 1], state_path=state)
+        assert dprob.evaluations == budget * len(goals)  # the first iteration was not done again
         for res, check in zip(results, checks):
             assert res.evaluations == budget
             assert res.actions.shape == (150, 16) and np.abs(res.actions).max() <= 1.0

@@ -1,8 +1,10 @@
 """The evaluation runner resumes without repeating finished runs, survives a line cut short, and tables
 its results in the paper's layout."""
 import json
+import os
+from dataclasses import asdict
 
-from dcubed_ros.optim.evaluate import evaluate, load_results, table
+from dcubed_ros.optim.evaluate import evaluate, group_state_path, load_results, table
 
 
 def test_runner_resumes_and_tables(tmp_path):
@@ -215,6 +217,31 @@ def test_gradient_cells_of_a_task_are_grouped_to_run_side_by_side():
     assert all(len(u) == 1 for u in units if u[0].method == "dcubed")
     assert len(work_units(keys, together=3)) == 8 + 2 * 4  # 4 cells per method and task: a group of 3 and one alone
     assert all(len(u) == 1 for u in work_units(keys, together=1))
+
+
+def cut_off_group(keys, arch, state_dir):
+    """run_cells' contract with its state file, cheaply: the first attempt saves its state and its process dies
+    part way (as at the end of a sitting); the next attempt carries on from what the first saved."""
+    path = group_state_path(state_dir, keys)
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(str(os.getpid()))
+        os._exit(1)
+    return [{**asdict(k), "normalised_improvement": 0.5, "d0": 1.0, "final_distance": 0.5, "in_loop_cost": 0.5,
+             "evaluations": k.budget, "curve": [[k.budget, 0.5]], "wall_s": 1.0, "cells_together": len(keys),
+             "carried_on_from": int(path.read_text()), "pid": os.getpid()} for k in keys]
+
+
+def test_a_group_cut_off_is_carried_on_and_its_state_dropped_once_recorded(tmp_path):
+    """A group's process dying part way costs only the time since its last saved iteration: the runner starts
+    it again, the group gets the state file its first attempt left (in <out>/partial), and the file goes once
+    the group's rows are in results.jsonl."""
+    rows = evaluate(methods=["grad_opt"], tasks=["rope"], goals=[0, 1], seeds=[0], budget=4, out=tmp_path,
+                    log=lambda *a: None, report=False, run_group=cut_off_group)
+    assert len(rows) == 2 and {r["goal"] for r in rows} == {0, 1} and all(r["cells_together"] == 2 for r in rows)
+    assert all(r["carried_on_from"] != r["pid"] for r in rows)  # the second process carried on the first's state
+    assert len(load_results(tmp_path / "results.jsonl")) == 2
+    assert list((tmp_path / "partial").iterdir()) == []
 
 
 def test_an_evaluation_without_a_budget_gets_the_profiles_dcubed_budget():

@@ -55,14 +55,27 @@ def run_one(key: RunKey, arch: str | None = None) -> dict:
 LANE_METHODS = ("grad_opt", "ldm_guidance")
 
 
-def run_cells(keys, arch: str | None = None) -> list[dict]:
+def group_state_path(state_dir, keys) -> Path:
+    """Where a group of cells (run_cells) keeps its state between iterations: one file per group, named by
+    what the group shares and its goals x seeds."""
+    k = keys[0]
+    cells = "_".join(f"g{key.goal}s{key.seed}" for key in keys)
+    return Path(state_dir) / f"{k.method}-{k.task}-budget{k.budget}-samples{k.samples}-{k.profile}-{cells}.pt"
+
+
+def run_cells(keys, arch: str | None = None, state_dir=None) -> list[dict]:
     """Several grad_opt or ldm_guidance runs of one task (its goals x seeds) side by side in one batched
     differentiable simulation: each row is the run of its key alone (run_lanes), but the cells share the
     simulator's fixed costs, so 4 grad_opt cells take ~2x one cell's time here instead of 4x
-    (bench/bench_gradients.py: B = 4 against B = 1). `wall_s` is the time of the whole group; `cells_together`
-    says how many shared it."""
+    (bench/bench_gradients.py: B = 4 against B = 1). `wall_s` is the time of the whole group (with the
+    optimisation time of earlier sittings when it was carried on); `cells_together` says how many shared it.
+
+    `state_dir`: the group is saved there after every iteration (group_state_path) and carried on from there
+    when it was cut off, so an hours-long group is not lost to the end of a sitting; evaluate deletes the file
+    once the rows are recorded."""
     from ..skills.pretrained import load_skills
     from .baselines import BASELINES
+    from .baselines.resume import saved_elapsed_s
     from .planning import PlanRequest, baseline_batch, baseline_config
     from .problem import DifferentiableProblem, Problem
 
@@ -80,7 +93,20 @@ def run_cells(keys, arch: str | None = None) -> list[dict]:
     problem = DifferentiableProblem(first.task, profile=first.profile, n_envs=baseline_batch(cfg), arch=arch,
                                     lane_goals=[k.goal for k in keys])
     try:
-        results = opt_cls(problem, cfg, skills=skills).run_lanes([k.seed for k in keys])
+        state = None if state_dir is None else group_state_path(state_dir, keys)
+        earlier = 0.0 if state is None else saved_elapsed_s(state)
+        if earlier:
+            print(f"  {state}: carrying on from its saved state ({earlier:.0f} s of optimisation done)", flush=True)
+        records = []
+
+        def progress(rec):  # a line per iteration of the group: hours go by between its rows otherwise
+            records.append(rec)
+            if len(records) % len(keys) == 0:
+                best = ", ".join(f"{r.best_cost:.4g}" for r in records[-len(keys):])
+                print(f"  {first.method} {first.task} x{len(keys)}: iteration {rec.step}/{rec.total_steps}, "
+                      f"best in-loop cost per cell {best} ({rec.elapsed_s:.0f} s)", flush=True)
+
+        results = opt_cls(problem, cfg, skills=skills).run_lanes([k.seed for k in keys], progress, state_path=state)
     finally:
         problem.close()
     rows = []
@@ -93,7 +119,7 @@ def run_cells(keys, arch: str | None = None) -> list[dict]:
         rows.append({**asdict(key), "normalised_improvement": float(max(0.0, (d0 - dT) / max(d0, 1e-12))),
                      "d0": d0, "final_distance": dT, "in_loop_cost": res.cost, "evaluations": res.evaluations,
                      "curve": [(h.evaluations, h.best_cost) for h in res.history]})
-    wall = time.perf_counter() - start
+    wall = time.perf_counter() - start + earlier
     return [{**row, "wall_s": wall, "cells_together": len(keys)} for row in rows]
 
 
@@ -114,9 +140,9 @@ def work_units(todo, together: int = 4) -> list[tuple]:
     return [tuple(u) for u in units]
 
 
-def run_unit(unit, run, arch):
-    """The rows of one unit of work: run(key, arch) for a run alone, run_cells for cells together."""
-    return [run(unit[0], arch)] if len(unit) == 1 else run_cells(unit, arch)
+def run_unit(unit, run, arch, state_dir=None, run_group=None):
+    """The rows of one unit of work: run(key, arch) for a run alone, run_group (run_cells) for cells together."""
+    return [run(unit[0], arch)] if len(unit) == 1 else (run_group or run_cells)(unit, arch, state_dir)
 
 
 def load_results(path) -> list[dict]:
@@ -138,12 +164,14 @@ def key_of(row: dict) -> RunKey:
     return RunKey(*(row[f] for f in RunKey.__dataclass_fields__))
 
 
-def ray_results(units, run, arch, address: str, workers: int = 1, gpus: float = 0.0):
+def ray_results(units, run, arch, address: str, workers: int = 1, gpus: float = 0.0, state_dir=None,
+                run_group=None):
     """Each unit of work (`work_units`) as a Ray remote task; yields the rows in the order they finish.
 
     `address` is ray.init's: 'auto' (the cluster this machine is part of), 'local' (a fresh local instance with
     `workers` CPUs, shut down afterwards) or 'ray://host:port' (Ray Client). Every node needs dcubed_ros and
-    its data installed, as here. If Ray is already initialised in this process, that connection is used."""
+    its data installed, as here. If Ray is already initialised in this process, that connection is used.
+    Yields (unit, its rows) as each unit finishes."""
     if not units:  # no Ray instance started for nothing
         return
     try:
@@ -156,10 +184,10 @@ def ray_results(units, run, arch, address: str, workers: int = 1, gpus: float = 
         ray.init(address=address, **local)
     try:
         remote = ray.remote(num_cpus=1, num_gpus=gpus)(run_unit)
-        pending = [remote.remote(unit, run, arch) for unit in units]
+        pending = {remote.remote(unit, run, arch, state_dir, run_group): unit for unit in units}
         while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            yield from ray.get(done[0])
+            done, _ = ray.wait(list(pending), num_returns=1)
+            yield pending.pop(done[0]), ray.get(done[0])
     finally:
         if started:
             ray.shutdown()
@@ -167,16 +195,18 @@ def ray_results(units, run, arch, address: str, workers: int = 1, gpus: float = 
 
 def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", samples: int = 0,
              out="docs/eval", workers: int = 1, arch: str | None = None, log=print, run=run_one,
-             ray: str | None = None, ray_gpus: float = 0.0, report: bool = True, together: int = 4) -> list[dict]:
+             ray: str | None = None, ray_gpus: float = 0.0, report: bool = True, together: int = 4,
+             run_group=run_cells) -> list[dict]:
     """Run every missing combination; returns all result rows (old and new).
 
-    `run(key, arch) -> row` does one run (run_one; tests pass a quick one). `ray`: a Ray address to fan the runs
+    `run(key, arch) -> row` does one run (run_one; tests pass a quick one), `run_group(keys, arch, state_dir)
+    -> rows` a group of cells (run_cells). `ray`: a Ray address to fan the runs
     out to instead of `workers` local processes. `report`: draw report.write_report()'s figures at the end.
     `together`: grad_opt and ldm_guidance cells of one task run side by side in one batched simulation, this
     many at a time (run_cells; 1: each alone)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    results_path = out / "results.jsonl"
+    results_path, state_dir = out / "results.jsonl", out / "partial"  # partial: groups part way (run_cells)
     rows = load_results(results_path)
     done = {key_of(r) for r in rows}
     # seeds and goals outermost: an evaluation stopped part way has covered every method and task evenly
@@ -195,12 +225,13 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
             log(f"  {row['method']:>12s} {row['task']:>8s} goal {row['goal']} seed {row['seed']}: improvement "
                 f"{row['normalised_improvement']:.3f} ({row['evaluations']} rollouts, {row['wall_s']:.0f} s)")
 
-        if ray:
-            for row in ray_results(units, run, arch, ray, workers, ray_gpus):
+        finished = (ray_results(units, run, arch, ray, workers, ray_gpus, state_dir, run_group) if ray
+                    else isolated_results(units, run, arch, workers, log, state_dir=state_dir, run_group=run_group))
+        for unit, unit_rows in finished:
+            for row in unit_rows:
                 record(row)
-        else:
-            for row in isolated_results(units, run, arch, workers, log):
-                record(row)
+            if len(unit) > 1:  # the group's rows are in: its saved state is of no more use
+                group_state_path(state_dir, unit).unlink(missing_ok=True)
     (out / "table.md").write_text(table(rows))
     if report:
         from .report import write_report
@@ -209,9 +240,10 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
     return rows
 
 
-def isolated_results(units, run, arch, workers: int, log=print, max_crashes: int = 2):
-    """Yield the rows of the units of work (`work_units`), each unit in a fresh local process of its own
-    (`workers` at a time).
+def isolated_results(units, run, arch, workers: int, log=print, max_crashes: int = 2, state_dir=None,
+                     run_group=None):
+    """Yield (unit, its rows) for the units of work (`work_units`), each unit in a fresh local process of its
+    own (`workers` at a time).
 
     A process per unit keeps Taichi runtimes from piling up in one process (a long evaluation in one process
     died of a heap corruption in the native library), and a unit whose process crashes costs only that unit:
@@ -222,12 +254,12 @@ def isolated_results(units, run, arch, workers: int, log=print, max_crashes: int
     pending = list(units)
     while pending:
         with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx, max_tasks_per_child=1) as pool:
-            futures = {pool.submit(run_unit, unit, run, arch): unit for unit in pending}
+            futures = {pool.submit(run_unit, unit, run, arch, state_dir, run_group): unit for unit in pending}
             pending = []
             for fut in as_completed(futures):
                 unit = futures[fut]
                 try:
-                    yield from fut.result()
+                    rows = fut.result()
                 except BrokenProcessPool:
                     crashes[unit] = crashes.get(unit, 0) + 1
                     if crashes[unit] < max_crashes:
@@ -237,6 +269,8 @@ def isolated_results(units, run, arch, workers: int, log=print, max_crashes: int
                         log(f"  {key.method} {key.task} goal {key.goal} seed {key.seed}"
                             + (f" and {len(unit) - 1} more cell(s)" if len(unit) > 1 else "")
                             + f": its process crashed {crashes[unit]} times; left for the next run of the evaluation")
+                else:
+                    yield unit, rows
 
 
 def table(rows: list[dict]) -> str:

@@ -88,6 +88,7 @@ class DifferentiableProblem:
         else:
             goals = [check_cloud(goal_store.load_goal(task, int(g), profile)) for g in lane_goals]
         self.goal, self.lanes = goals[0], len(goals)
+        self.lane_goals = [goal_index] if lane_goals is None else [int(g) for g in lane_goals]
         self.sim = make_differentiable_simulator(task, profile, n_envs=n_envs * self.lanes, arch=arch)
         self.lane_costs = [ShapeCost(g, self.sim.N, profile) for g in goals]
         self.cost = self.lane_costs[0]

@@ -7,6 +7,7 @@ at most the budget, and exactly the budget when it is a multiple of the batch si
 from __future__ import annotations
 
 import time
+from dataclasses import asdict
 from types import SimpleNamespace
 
 import numpy as np
@@ -68,6 +69,20 @@ class Budget:
 
     def result(self, cancelled: bool = False) -> Result:
         return Result(self.best_actions, self.best_cost, self.evaluations, self.history, cancelled)
+
+    def state(self) -> dict:
+        """What a resumed run needs of this budget (plain values, for GroupState's file)."""
+        best = None if self.best_actions is None else self.best_actions.tolist()
+        return {"evaluations": self.evaluations, "best_actions": best, "best_cost": self.best_cost,
+                "history": [asdict(h) for h in self.history], "elapsed_s": time.perf_counter() - self.start}
+
+    def restore(self, state: dict):
+        """Pick up where state() left off; the elapsed time of the records carries on from the saved one."""
+        self.evaluations, self.best_cost = int(state["evaluations"]), float(state["best_cost"])
+        best = state["best_actions"]
+        self.best_actions = None if best is None else np.asarray(best, dtype=np.float64)
+        self.history = [StepRecord(**h) for h in state["history"]]
+        self.start = time.perf_counter() - float(state["elapsed_s"])
 
 
 def lane_budgets(problem, budget: int, seeds) -> list[Budget]:

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from .base import charge_lanes, lane_budgets
+from .resume import GroupState, fingerprint
 
 
 @dataclass
@@ -36,10 +37,11 @@ class GradOpt:
     def run(self, progress=None, should_stop=None):
         return self.run_lanes([self.cfg.seed], progress, should_stop)[0]
 
-    def run_lanes(self, seeds, progress=None, should_stop=None) -> list:
+    def run_lanes(self, seeds, progress=None, should_stop=None, state_path=None) -> list:
         """One optimisation per lane of the problem (DifferentiableProblem(lane_goals=...)), lane l from seed
         seeds[l], each with a budget of its own, all in one batched simulation: the same runs as one at a time
-        (Adam is elementwise and the lanes' rollouts and costs do not mix), for the price of a larger batch."""
+        (Adam is elementwise and the lanes' rollouts and costs do not mix), for the price of a larger batch.
+        `state_path`: saved after every iteration and carried on from if it is there (GroupState)."""
         cfg, prob = self.cfg, self.problem
         S = cfg.samples
         budgets = lane_budgets(prob, cfg.budget, seeds)
@@ -48,7 +50,16 @@ class GradOpt:
         actions = (torch.cat(init) * cfg.init_scale).requires_grad_(True)
         opt = torch.optim.Adam([actions], lr=cfg.lr)
         total = budgets[0].batches_left
-        for it in range(1, total + 1):
+        group = GroupState(state_path, fingerprint(self, seeds))
+        saved, done = group.load(), 0
+        if saved is not None:
+            done = saved["iteration"]
+            with torch.no_grad():
+                actions.copy_(saved["actions"])
+            opt.load_state_dict(saved["adam"])
+            for budget, state in zip(budgets, saved["budgets"]):
+                budget.restore(state)
+        for it in range(done + 1, total + 1):
             for budget in budgets:
                 budget.check(S)
             costs = prob.costs(actions)
@@ -59,6 +70,9 @@ class GradOpt:
             opt.step()
             with torch.no_grad():
                 actions.clamp_(-1.0, 1.0)
-            if charge_lanes(budgets, current, c, it, total, progress, should_stop):
+            stop = charge_lanes(budgets, current, c, it, total, progress, should_stop)
+            group.save({"iteration": it, "actions": actions.detach().clone(), "adam": opt.state_dict(),
+                        "budgets": [b.state() for b in budgets]})
+            if stop:
                 return [b.result(cancelled=it < total) for b in budgets]
         return [b.result() for b in budgets]

@@ -17,6 +17,7 @@ import torch
 from ..dcubed import strided_schedule
 from ..latents import latents_to_actions_torch
 from .base import charge_lanes, lane_budgets
+from .resume import GroupState, fingerprint
 
 
 @dataclass
@@ -58,10 +59,11 @@ class LDMGuidance:
     def run(self, progress=None, should_stop=None):
         return self.run_lanes([self.cfg.seed], progress, should_stop)[0]
 
-    def run_lanes(self, seeds, progress=None, should_stop=None) -> list:
+    def run_lanes(self, seeds, progress=None, should_stop=None, state_path=None) -> list:
         """One guided sampling per lane of the problem (DifferentiableProblem(lane_goals=...)), lane l from seed
         seeds[l] with a budget of its own, all lanes' samples in one batch: each lane draws its noise from its
-        own generator and the lanes' rollouts and costs do not mix, so each run is the one it gives alone."""
+        own generator and the lanes' rollouts and costs do not mix, so each run is the one it gives alone.
+        `state_path`: saved after every reverse step and carried on from if it is there (GroupState)."""
         cfg, sk, prob = self.cfg, self.skills, self.problem
         budgets = lane_budgets(prob, cfg.budget, seeds)
         gens = [torch.Generator(device=sk.device).manual_seed(int(seed)) for seed in seeds]
@@ -74,8 +76,19 @@ class LDMGuidance:
         z = noise()
         first_guided = len(taus) - cfg.guided_steps()
         total = cfg.guided_steps() + 1
-        it = 0
+        it, start_at = 0, 0
+        group = GroupState(state_path, fingerprint(self, seeds))
+        saved = group.load()
+        if saved is not None:  # the reverse steps before saved["next_step"] are done; z and the noise carry on
+            start_at, it, z = saved["next_step"], saved["iteration"], saved["z"].to(sk.device)
+            for g, state in zip(gens, saved["generators"]):
+                g.set_state(state)
+            for budget, state in zip(budgets, saved["budgets"]):
+                budget.restore(state)
         for k, (tau, (c_x0, c_xt, var)) in enumerate(zip(taus, coefs)):
+            if k < start_at:
+                continue
+            stop = False
             if k >= first_guided:  # guidance: one gradient step on the cost of the decoded latents
                 for budget in budgets:
                     budget.check(self.B)
@@ -85,15 +98,18 @@ class LDMGuidance:
                 grad, = torch.autograd.grad(costs.sum(), z)
                 z = (z - cfg.guidance_scale * grad).detach()
                 it += 1
-                if charge_lanes(budgets, actions.detach().double().numpy(), costs.detach().double().numpy(), it,
-                                total, progress, should_stop, tau):
-                    return [b.result(cancelled=True) for b in budgets]
+                stop = charge_lanes(budgets, actions.detach().double().numpy(), costs.detach().double().numpy(), it,
+                                    total, progress, should_stop, tau)
             with torch.no_grad():
                 flat = z.reshape(-1, *shape[2:])
                 x0 = sk.ldm.predict_x0(flat, tau, cfg.clip_x0)
                 z = (c_x0 * x0 + c_xt * flat).reshape(z.shape)
                 if k + 1 < len(taus):
                     z = z + (var ** 0.5) * noise()
+            group.save({"next_step": k + 1, "iteration": it, "z": z.detach().cpu(),
+                        "generators": [g.get_state() for g in gens], "budgets": [b.state() for b in budgets]})
+            if stop:
+                return [b.result(cancelled=True) for b in budgets]
         for budget in budgets:
             budget.check(self.B)
         with torch.no_grad():
