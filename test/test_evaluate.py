@@ -244,6 +244,60 @@ def test_a_group_cut_off_is_carried_on_and_its_state_dropped_once_recorded(tmp_p
     assert list((tmp_path / "partial").iterdir()) == []
 
 
+def test_a_group_is_run_by_one_process_at_a_time(tmp_path):
+    """The same evaluation started twice must not run a group twice over one state file."""
+    import pytest
+
+    from dcubed_ros.optim.baselines.resume import held
+
+    path = tmp_path / "partial" / "group.pt"
+    with held(path):
+        with pytest.raises(RuntimeError, match=f"being run by another process \\(pid {os.getpid()}\\)"):
+            with held(path):
+                pass
+    with held(path):  # free again once the first is done
+        pass
+
+
+WORKER_OF_A_KILLED_EVALUATION = """
+import os, sys, time, multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from dcubed_ros.optim.evaluate import die_with_parent
+
+def work(_):
+    print(os.getpid(), flush=True)
+    time.sleep(120)
+
+if __name__ == "__main__":
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(1, mp_context=ctx, max_tasks_per_child=1, initializer=die_with_parent) as pool:
+        pool.submit(work, 0).result()
+"""
+
+
+def test_a_killed_evaluation_takes_its_workers_with_it(tmp_path):
+    """Killing an evaluation (not only Ctrl-C to its process group) ends its hours-long worker too, which
+    would otherwise run on beside the evaluation started again in its place."""
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "evaluation.py"
+    script.write_text(WORKER_OF_A_KILLED_EVALUATION)
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    worker = int(parent.stdout.readline())
+    parent.kill()
+    parent.wait()
+    status = f"/proc/{worker}/status"
+    for _ in range(50):
+        if not os.path.exists(status) or "State:\tZ" in open(status).read():
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(worker, 9)
+        raise AssertionError("the worker outlived its killed evaluation")
+
+
 def test_an_evaluation_without_a_budget_gets_the_profiles_dcubed_budget():
     """The documented full-protocol command leaves --budget out: every method then gets the paper's 850."""
     from dcubed_ros.cli import default_budget

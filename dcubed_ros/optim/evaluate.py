@@ -75,7 +75,7 @@ def run_cells(keys, arch: str | None = None, state_dir=None) -> list[dict]:
     once the rows are recorded."""
     from ..skills.pretrained import load_skills
     from .baselines import BASELINES
-    from .baselines.resume import saved_elapsed_s
+    from .baselines.resume import held, saved_elapsed_s
     from .planning import PlanRequest, baseline_batch, baseline_config
     from .problem import DifferentiableProblem, Problem
 
@@ -86,17 +86,17 @@ def run_cells(keys, arch: str | None = None, state_dir=None) -> list[dict]:
     if first.method not in LANE_METHODS:
         raise ValueError(f"{first.method} cannot run cells side by side (only {', '.join(LANE_METHODS)})")
     start = time.perf_counter()
-    cfg = baseline_config(PlanRequest(first.task, first.goal, first.method, first.profile, first.seed, first.budget,
-                                      arch, first.samples or None))
-    _, opt_cls, needs_skills = BASELINES[first.method]
-    skills = load_skills(first.profile) if needs_skills else None
-    problem = DifferentiableProblem(first.task, profile=first.profile, n_envs=baseline_batch(cfg), arch=arch,
-                                    lane_goals=[k.goal for k in keys])
-    try:
-        state = None if state_dir is None else group_state_path(state_dir, keys)
+    state = None if state_dir is None else group_state_path(state_dir, keys)
+    with held(state):  # before the simulator is built: a group another process is running is refused at once
         earlier = 0.0 if state is None else saved_elapsed_s(state)
         if earlier:
             print(f"  {state}: carrying on from its saved state ({earlier:.0f} s of optimisation done)", flush=True)
+        cfg = baseline_config(PlanRequest(first.task, first.goal, first.method, first.profile, first.seed,
+                                          first.budget, arch, first.samples or None))
+        _, opt_cls, needs_skills = BASELINES[first.method]
+        skills = load_skills(first.profile) if needs_skills else None
+        problem = DifferentiableProblem(first.task, profile=first.profile, n_envs=baseline_batch(cfg), arch=arch,
+                                        lane_goals=[k.goal for k in keys])
         records = []
 
         def progress(rec):  # a line per iteration of the group: hours go by between its rows otherwise
@@ -106,9 +106,11 @@ def run_cells(keys, arch: str | None = None, state_dir=None) -> list[dict]:
                 print(f"  {first.method} {first.task} x{len(keys)}: iteration {rec.step}/{rec.total_steps}, "
                       f"best in-loop cost per cell {best} ({rec.elapsed_s:.0f} s)", flush=True)
 
-        results = opt_cls(problem, cfg, skills=skills).run_lanes([k.seed for k in keys], progress, state_path=state)
-    finally:
-        problem.close()
+        try:
+            results = opt_cls(problem, cfg, skills=skills).run_lanes([k.seed for k in keys], progress,
+                                                                     state_path=state)
+        finally:
+            problem.close()
     rows = []
     for key, res in zip(keys, results):  # each scored as run_one scores it: the metric of the final state
         scorer = Problem(key.task, key.goal, key.profile, n_envs=1, arch=arch)
@@ -231,13 +233,27 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
             for row in unit_rows:
                 record(row)
             if len(unit) > 1:  # the group's rows are in: its saved state is of no more use
-                group_state_path(state_dir, unit).unlink(missing_ok=True)
+                path = group_state_path(state_dir, unit)
+                for done_with in (path, path.with_name(path.name + ".lock")):
+                    done_with.unlink(missing_ok=True)
     (out / "table.md").write_text(table(rows))
     if report:
         from .report import write_report
 
         write_report(rows, out, log=log)
     return rows
+
+
+def die_with_parent():
+    """A worker ends when the evaluation that started it does (Linux): one left behind by a killed evaluation
+    would go on burning a core for hours, beside the evaluation started again in its place."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: workers outlive a killed parent, as before
+        pass
 
 
 def isolated_results(units, run, arch, workers: int, log=print, max_crashes: int = 2, state_dir=None,
@@ -253,7 +269,8 @@ def isolated_results(units, run, arch, workers: int, log=print, max_crashes: int
     crashes: dict = {}
     pending = list(units)
     while pending:
-        with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx, max_tasks_per_child=1) as pool:
+        with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx, max_tasks_per_child=1,
+                                 initializer=die_with_parent) as pool:
             futures = {pool.submit(run_unit, unit, run, arch, state_dir, run_group): unit for unit in pending}
             pending = []
             for fut in as_completed(futures):

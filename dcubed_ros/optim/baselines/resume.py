@@ -9,8 +9,10 @@ at all (a temporary file renamed over it), and holds only tensors and plain valu
 """
 from __future__ import annotations
 
+import fcntl
 import os
 import warnings
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
@@ -65,3 +67,30 @@ def saved_elapsed_s(path) -> float:
         return max(float(b["elapsed_s"]) for b in budgets)
     except Exception:  # no file, or one load() will refuse or start afresh from
         return 0.0
+
+
+@contextmanager
+def held(path):
+    """Hold the group at `path` for this process while it runs: a second process on the same group (the same
+    evaluation started twice, or a worker left behind by a killed one) is refused instead of running it again
+    beside the first. The lock goes with the process, however it ends."""
+    if path is None:
+        yield
+        return
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            raise RuntimeError(f"{path} is being run by another process (pid {lock.read().strip() or '?'}); "
+                               f"stop that one first") from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(str(os.getpid()))
+        lock.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
