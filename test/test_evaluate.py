@@ -260,7 +260,7 @@ def test_a_group_is_run_by_one_process_at_a_time(tmp_path):
 
 
 WORKER_OF_A_KILLED_EVALUATION = """
-import os, sys, time, multiprocessing
+import os, time, multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from dcubed_ros.optim.evaluate import die_with_parent
 

@@ -168,12 +168,11 @@ def key_of(row: dict) -> RunKey:
 
 def ray_results(units, run, arch, address: str, workers: int = 1, gpus: float = 0.0, state_dir=None,
                 run_group=None):
-    """Each unit of work (`work_units`) as a Ray remote task; yields the rows in the order they finish.
+    """Each unit of work (`work_units`) as a Ray remote task; yields (unit, its rows) in the order they finish.
 
     `address` is ray.init's: 'auto' (the cluster this machine is part of), 'local' (a fresh local instance with
     `workers` CPUs, shut down afterwards) or 'ray://host:port' (Ray Client). Every node needs dcubed_ros and
-    its data installed, as here. If Ray is already initialised in this process, that connection is used.
-    Yields (unit, its rows) as each unit finishes."""
+    its data installed, as here. If Ray is already initialised in this process, that connection is used."""
     if not units:  # no Ray instance started for nothing
         return
     try:
@@ -233,9 +232,9 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
             for row in unit_rows:
                 record(row)
             if len(unit) > 1:  # the group's rows are in: its saved state is of no more use
-                path = group_state_path(state_dir, unit)
-                for done_with in (path, path.with_name(path.name + ".lock")):
-                    done_with.unlink(missing_ok=True)
+                from .baselines.resume import discard
+
+                discard(group_state_path(state_dir, unit))
     (out / "table.md").write_text(table(rows))
     if report:
         from .report import write_report

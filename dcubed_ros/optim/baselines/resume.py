@@ -79,7 +79,7 @@ def held(path):
         return
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_name(path.name + ".lock"), "a+") as lock:
+    with open(lock_path(path), "a+") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -94,3 +94,15 @@ def held(path):
             yield
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def lock_path(path) -> Path:
+    """The lock file `held` keeps beside a group's state file."""
+    path = Path(path)
+    return path.with_name(path.name + ".lock")
+
+
+def discard(path):
+    """Delete a group's state file and its lock: the group is finished and its rows are recorded."""
+    for done_with in (Path(path), lock_path(path)):
+        done_with.unlink(missing_ok=True)
