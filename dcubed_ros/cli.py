@@ -61,6 +61,22 @@ def cmd_render(args) -> int:
     return 0
 
 
+def task_names(arg: str | None, default: list[str]) -> list[str] | None:
+    """The comma-separated --tasks value as registered task names: the paper's capitalised names (Folding,
+    Rope) are accepted, and an unknown name is reported before any simulation or worker starts (None)."""
+    from .sim.tasks import TASKS
+
+    if not arg or arg == "all":
+        return list(default)
+    names = [n.strip().lower() for n in arg.split(",") if n.strip()]
+    unknown = [n for n in names if n not in TASKS]
+    if unknown or not names:
+        print(f"dcubed: unknown task(s) {', '.join(unknown) or repr(arg)}; the tasks are {', '.join(TASKS)}",
+              file=sys.stderr)
+        return None
+    return names
+
+
 def cmd_goals(args) -> int:
     """Regenerate the tasks' goal shapes from their scripted demonstrations, with d0, and draw the contact sheet."""
     from tqdm import tqdm
@@ -69,7 +85,9 @@ def cmd_goals(args) -> int:
     from .sim import goals
     from .sim.tasks import TASKS, build_scene, get_task
 
-    names = args.tasks.split(",") if args.tasks else list(TASKS)
+    names = task_names(args.tasks, list(TASKS))
+    if names is None:
+        return 2
     for name in names:
         spec = get_task(name)
         bar = tqdm(total=spec.horizon, desc=f"{name}: 5 demonstrations", unit="step")
@@ -181,7 +199,9 @@ def cmd_eval(args) -> int:
     if unknown:
         print(f"dcubed eval: unknown method(s) {', '.join(unknown)}; available: {', '.join(METHODS)}", file=sys.stderr)
         return 2
-    tasks = list(PAPER_TASK_ORDER) if args.tasks == "all" else args.tasks.split(",")
+    tasks = task_names(args.tasks, list(PAPER_TASK_ORDER))
+    if tasks is None:
+        return 2
     budget = args.budget or default_budget(args.profile)
     evaluate(methods, tasks, [int(g) for g in args.goals.split(",")], [int(s) for s in args.seeds.split(",")],
              budget, args.profile, args.samples, out, args.workers,

@@ -94,6 +94,13 @@ def test_report_draws_what_the_rows_support(tmp_path):
     assert (tmp_path / "ablation_grad.png").is_file() and "| dcubed_grad |" in (tmp_path / "table.md").read_text()
     assert main(["eval", "--report-only", "--out", str(tmp_path / "empty")]) == 1
 
+    # task names as the paper writes them are accepted; an unknown one is refused before anything runs
+    from dcubed_ros.cli import task_names
+
+    assert task_names("Rope, Folding", []) == ["rope", "folding"]
+    assert main(["eval", "--methods", "mppi", "--tasks", "Rope,Bunn", "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists()
+
 
 def test_report_checks_the_papers_claim_per_task():
     rows = [_row("dcubed", "folding", s, 0.5) for s in range(2)] + [_row("mppi", "folding", s, 0.4) for s in range(2)]
