@@ -190,9 +190,21 @@ class DiffMPM:
     # ------------------------------------------------------------------ gradients at substep 0 / S
     GRAD_STATE = ("x", "v", "C", "F", "R", "J")
 
+    @ti.kernel
     def zero_grads(self):
-        for f in (self.x, self.v, self.C, self.F, self.R, self.J, self.F_trial, self.prim_R, self.prim_t):
-            f.grad.fill(0.0)
+        """Every gradient of the env step's history to zero, in one pass (nine `fill`s took ~3x as long)."""
+        for s, b, p in ti.ndrange(self.S + 1, self.B, self.N):
+            self.x.grad[s, b, p] = ti.Vector.zero(ti.f32, 3)
+            self.v.grad[s, b, p] = ti.Vector.zero(ti.f32, 3)
+            self.C.grad[s, b, p] = ti.Matrix.zero(ti.f32, 3, 3)
+            self.F.grad[s, b, p] = ti.Matrix.zero(ti.f32, 3, 3)
+            self.R.grad[s, b, p] = ti.Matrix.zero(ti.f32, 3, 3)
+            self.J.grad[s, b, p] = 0.0
+            if s < self.S:
+                self.F_trial.grad[s, b, p] = ti.Matrix.zero(ti.f32, 3, 3)
+        for s, b, pi in ti.ndrange(self.S + 1, self.B, self.P):
+            self.prim_R.grad[s, b, pi] = ti.Matrix.zero(ti.f32, 3, 3)
+            self.prim_t.grad[s, b, pi] = ti.Vector.zero(ti.f32, 3)
 
     def set_end_grads(self, grads: dict):
         """d loss / d (state at substep S); missing entries are zero."""
@@ -217,8 +229,27 @@ class DiffMPM:
             self.J.grad[S, b, p] = J[b, p]
 
     def start_grads(self) -> dict:
-        """d loss / d (state at substep 0), after `backward`."""
-        return {k: getattr(self, k).grad.to_numpy()[0] for k in self.GRAD_STATE}
+        """d loss / d (state at substep 0), after `backward` (only substep 0 is copied out: the whole history
+        through to_numpy cost ~10% of the backward pass)."""
+        B, N = self.B, self.N
+        out = {"x": np.empty((B, N, 3), np.float32), "v": np.empty((B, N, 3), np.float32),
+               "C": np.empty((B, N, 3, 3), np.float32), "F": np.empty((B, N, 3, 3), np.float32),
+               "R": np.empty((B, N, 3, 3), np.float32), "J": np.empty((B, N), np.float32)}
+        self._start_grads(*(out[k] for k in self.GRAD_STATE))
+        return out
+
+    @ti.kernel
+    def _start_grads(self, x: ti.types.ndarray(), v: ti.types.ndarray(), C: ti.types.ndarray(),
+                     F: ti.types.ndarray(), R: ti.types.ndarray(), J: ti.types.ndarray()):
+        for b, p in ti.ndrange(self.B, self.N):
+            for i in ti.static(range(3)):
+                x[b, p, i] = self.x.grad[0, b, p][i]
+                v[b, p, i] = self.v.grad[0, b, p][i]
+                for j in ti.static(range(3)):
+                    C[b, p, i, j] = self.C.grad[0, b, p][i, j]
+                    F[b, p, i, j] = self.F.grad[0, b, p][i, j]
+                    R[b, p, i, j] = self.R.grad[0, b, p][i, j]
+            J[b, p] = self.J.grad[0, b, p]
 
     def pose_grads(self):
         """d loss / d primitive poses of this env step: (S+1, B, P, 3, 3) and (S+1, B, P, 3)."""
