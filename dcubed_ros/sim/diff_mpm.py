@@ -356,6 +356,25 @@ class DiffMPM:
         self.grid_start.grad(*self.env_box)
 
     @ti.kernel
+    def grid_update(self, s: ti.i32, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32, k1: ti.i32):
+        """grid_op in one kernel, for the passes that need no gradient of it (the forward pass and its re-run
+        in `backward`): the same arithmetic per node as grid_start, each grid_contact and grid_walls, kept in
+        registers instead of one stage field and one kernel launch per primitive."""
+        for b, i, j, k in ti.ndrange(self.B, (i0, i1), (j0, j1), (k0, k1)):
+            m = self.grid_m[b, i, j, k]
+            v = ti.Vector.zero(ti.f32, 3)
+            if m > self.min_node_mass:
+                v = self.grid_v_in[b, i, j, k] / m + self.dt * self.gravity[b]
+                xg = ti.Vector([i, j, k]) * self.dx
+                for pi in range(self.n_primitives):
+                    if self.in_prim_box(pi, i, j, k) and (xg - self.prim_t[s, b, pi]).norm_sqr() <= self.prim_reach[pi]:
+                        v = primitive_contact(v, xg, self.prim_R[s, b, pi], self.prim_t[s, b, pi],
+                                              self.prim_R[s + 1, b, pi], self.prim_t[s + 1, b, pi],
+                                              self.prim_kind[pi], self.prim_size[pi], self.prim_mu[pi],
+                                              self.softness, self.contact_margin, self.dt)
+            self.grid_v_out[b, i, j, k] = walls(v, ti.Vector([i, j, k]), self.bound, self.n_grid, self.sticky_floor)
+
+    @ti.kernel
     def grid_start(self, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32, k1: ti.i32):
         for b, i, j, k in ti.ndrange(self.B, (i0, i1), (j0, j1), (k0, k1)):
             m = self.grid_m[b, i, j, k]
@@ -489,7 +508,7 @@ class DiffMPM:
             for s in range(self.S):
                 self.clear_grid(*self.env_box)
                 self.p2g(s)
-                self.grid_op(s)
+                self.grid_update(s, *self.env_box)
                 self.g2p(s)
                 self.deform(s)
             used = self.particle_box(self.S)
