@@ -50,6 +50,30 @@ def test_forward_pass_equals_the_batched_simulator(folding):
     assert np.abs(x - ref).max() < 1e-5
 
 
+def test_the_one_kernel_grid_update_equals_the_staged_kernels_that_are_differentiated(folding):
+    # the passes run grid_update; the gradients are those of grid_op's kernels: both must be one function,
+    # down to every contact stage the gradient kernels read
+    folding.final_particles(torch.tensor(random_actions(folding.action_dim, 4, seed=0)))
+    m, s = folding.mpm, folding.mpm.S - 1
+
+    def grid(run):
+        m.clear_grid(*m.env_box)
+        m.p2g(s)
+        run()
+        return m.grid_v_out.to_numpy(), m.grid_v_stage.to_numpy()
+
+    out_ref, stages_ref = grid(lambda: m.grid_op(s))
+    out, stages = grid(lambda: m.grid_update(s, *m.env_box))
+    m.prim_reach.fill(-1.0)  # no node within reach: the same substep without contact
+    out_free, _ = grid(lambda: m.grid_op(s))
+    m.prim_reach.from_numpy(m.prim_reach_host)
+    assert np.abs(out_ref - out_free).max() > 0.1  # the hand is in contact with the dough
+    # not to the bit: a primitive's velocity at a node, (R1 q + t1 - xg) / dt, cancels a substep's motion
+    # (~1e-5) against positions (~0.5) in float32, so a kernel compiled another way moves it by ~1e-3
+    np.testing.assert_allclose(stages, stages_ref, rtol=0, atol=2e-3)
+    np.testing.assert_allclose(out, out_ref, rtol=0, atol=2e-3)
+
+
 def test_forward_pass_stays_exact_when_particles_leave_the_active_block(folding):
     # a block smaller than the particles' start box: every env step must notice and run again over the
     # particles' whole history, and the result must not change

@@ -343,7 +343,9 @@ class DiffMPM:
                 self.grid_m[b, base[0] + i, base[1] + j, base[2] + k] += weight * self.p_mass
 
     def grid_op(self, s: int):
-        """Momentum -> velocity, gravity, each primitive's contact in turn (substep s), walls and floor."""
+        """Momentum -> velocity, gravity, each primitive's contact in turn (substep s), walls and floor: the
+        kernels whose gradients `grid_op_grad` runs. The passes themselves use grid_update, its one-kernel
+        equal (test_sim_gradients checks the two agree stage by stage)."""
         self.grid_start(*self.env_box)
         for pi, box in self.prim_boxes:
             self.grid_contact(s, pi, *box)
@@ -357,21 +359,26 @@ class DiffMPM:
 
     @ti.kernel
     def grid_update(self, s: ti.i32, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32, k1: ti.i32):
-        """grid_op in one kernel, for the passes that need no gradient of it (the forward pass and its re-run
-        in `backward`): the same arithmetic per node as grid_start, each grid_contact and grid_walls, kept in
-        registers instead of one stage field and one kernel launch per primitive."""
+        """grid_op in one kernel launch instead of one per primitive (~3x faster): the same arithmetic per
+        node as grid_start, each grid_contact in turn and grid_walls, writing every stage grid_op writes
+        (its gradient kernels read them). Forward and backward passes both run this one kernel, so the
+        backward pass differentiates exactly the grid the forward pass moved the particles with."""
         for b, i, j, k in ti.ndrange(self.B, (i0, i1), (j0, j1), (k0, k1)):
             m = self.grid_m[b, i, j, k]
+            heavy = m > self.min_node_mass
             v = ti.Vector.zero(ti.f32, 3)
-            if m > self.min_node_mass:
+            if heavy:
                 v = self.grid_v_in[b, i, j, k] / m + self.dt * self.gravity[b]
-                xg = ti.Vector([i, j, k]) * self.dx
-                for pi in range(self.n_primitives):
-                    if self.in_prim_box(pi, i, j, k) and (xg - self.prim_t[s, b, pi]).norm_sqr() <= self.prim_reach[pi]:
+            self.grid_v_stage[0, b, i, j, k] = v
+            xg = ti.Vector([i, j, k]) * self.dx
+            for pi in range(self.n_primitives):
+                if self.in_prim_box(pi, i, j, k):
+                    if heavy and (xg - self.prim_t[s, b, pi]).norm_sqr() <= self.prim_reach[pi]:
                         v = primitive_contact(v, xg, self.prim_R[s, b, pi], self.prim_t[s, b, pi],
                                               self.prim_R[s + 1, b, pi], self.prim_t[s + 1, b, pi],
                                               self.prim_kind[pi], self.prim_size[pi], self.prim_mu[pi],
                                               self.softness, self.contact_margin, self.dt)
+                    self.grid_v_stage[pi + 1, b, i, j, k] = v
             self.grid_v_out[b, i, j, k] = walls(v, ti.Vector([i, j, k]), self.bound, self.n_grid, self.sticky_floor)
 
     @ti.kernel
@@ -525,7 +532,7 @@ class DiffMPM:
             self.clear_grid(*self.env_box)  # the grid of substep s again, then its gradient
             self.clear_grid_grads(*self.env_box)
             self.p2g(s)
-            self.grid_op(s)
+            self.grid_update(s, *self.env_box)
             self.deform_grad(s)
             self.g2p_grad(s)
             self.grid_op_grad(s)
