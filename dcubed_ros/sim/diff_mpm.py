@@ -188,7 +188,8 @@ class DiffMPM:
             J[b, p] = self.J[S, b, p]
 
     # ------------------------------------------------------------------ gradients at substep 0 / S
-    GRAD_STATE = ("x", "v", "C", "F", "R", "J")
+    GRAD_SHAPES = {"x": (3,), "v": (3,), "C": (3, 3), "F": (3, 3), "R": (3, 3), "J": ()}  # per particle
+    GRAD_STATE = tuple(GRAD_SHAPES)
 
     @ti.kernel
     def zero_grads(self):
@@ -209,9 +210,8 @@ class DiffMPM:
     def set_end_grads(self, grads: dict):
         """d loss / d (state at substep S); missing entries are zero."""
         B, N = self.B, self.N
-        shapes = {"x": (3,), "v": (3,), "C": (3, 3), "F": (3, 3), "R": (3, 3), "J": ()}
-        arrays = [np.ascontiguousarray(grads[k], np.float32) if k in grads else np.zeros((B, N) + shapes[k], np.float32)
-                  for k in self.GRAD_STATE]
+        arrays = [np.ascontiguousarray(grads[k], np.float32) if k in grads else np.zeros((B, N) + shape, np.float32)
+                  for k, shape in self.GRAD_SHAPES.items()]
         self._set_end_grads(*arrays)
 
     @ti.kernel
@@ -231,10 +231,7 @@ class DiffMPM:
     def start_grads(self) -> dict:
         """d loss / d (state at substep 0), after `backward` (only substep 0 is copied out: the whole history
         through to_numpy cost ~10% of the backward pass)."""
-        B, N = self.B, self.N
-        out = {"x": np.empty((B, N, 3), np.float32), "v": np.empty((B, N, 3), np.float32),
-               "C": np.empty((B, N, 3, 3), np.float32), "F": np.empty((B, N, 3, 3), np.float32),
-               "R": np.empty((B, N, 3, 3), np.float32), "J": np.empty((B, N), np.float32)}
+        out = {k: np.empty((self.B, self.N) + shape, np.float32) for k, shape in self.GRAD_SHAPES.items()}
         self._start_grads(*(out[k] for k in self.GRAD_STATE))
         return out
 
@@ -357,50 +354,55 @@ class DiffMPM:
             self.grid_contact.grad(s, pi, *box)
         self.grid_start.grad(*self.env_box)
 
+    # one node's grid step, shared by the staged kernels (differentiated) and grid_update (run)
+    @ti.func
+    def _node_start(self, b, i, j, k):
+        """Momentum -> velocity plus gravity; a node (nearly) without mass holds none."""
+        m = self.grid_m[b, i, j, k]
+        v = ti.Vector.zero(ti.f32, 3)
+        if m > self.min_node_mass:
+            v = self.grid_v_in[b, i, j, k] / m + self.dt * self.gravity[b]
+        return v
+
+    @ti.func
+    def _node_contact(self, s, b, pi, i, j, k, v, heavy):
+        """v after primitive pi's contact at substep s, for a node with mass within its reach."""
+        xg = ti.Vector([i, j, k]) * self.dx
+        out = v
+        if heavy and (xg - self.prim_t[s, b, pi]).norm_sqr() <= self.prim_reach[pi]:
+            out = primitive_contact(v, xg, self.prim_R[s, b, pi], self.prim_t[s, b, pi], self.prim_R[s + 1, b, pi],
+                                    self.prim_t[s + 1, b, pi], self.prim_kind[pi], self.prim_size[pi],
+                                    self.prim_mu[pi], self.softness, self.contact_margin, self.dt)
+        return out
+
     @ti.kernel
     def grid_update(self, s: ti.i32, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32, k1: ti.i32):
-        """grid_op in one kernel launch instead of one per primitive (~3x faster): the same arithmetic per
-        node as grid_start, each grid_contact in turn and grid_walls, writing every stage grid_op writes
-        (its gradient kernels read them). Forward and backward passes both run this one kernel, so the
-        backward pass differentiates exactly the grid the forward pass moved the particles with."""
+        """grid_op in one kernel launch instead of one per primitive (~3x faster): grid_start, each
+        grid_contact in turn and grid_walls per node, writing every stage grid_op writes (its gradient
+        kernels read them). Forward and backward passes both run this one kernel, so the backward pass
+        differentiates exactly the grid the forward pass moved the particles with."""
         for b, i, j, k in ti.ndrange(self.B, (i0, i1), (j0, j1), (k0, k1)):
-            m = self.grid_m[b, i, j, k]
-            heavy = m > self.min_node_mass
-            v = ti.Vector.zero(ti.f32, 3)
-            if heavy:
-                v = self.grid_v_in[b, i, j, k] / m + self.dt * self.gravity[b]
+            heavy = self.grid_m[b, i, j, k] > self.min_node_mass
+            v = self._node_start(b, i, j, k)
             self.grid_v_stage[0, b, i, j, k] = v
-            xg = ti.Vector([i, j, k]) * self.dx
             for pi in range(self.n_primitives):
                 if self.in_prim_box(pi, i, j, k):
-                    if heavy and (xg - self.prim_t[s, b, pi]).norm_sqr() <= self.prim_reach[pi]:
-                        v = primitive_contact(v, xg, self.prim_R[s, b, pi], self.prim_t[s, b, pi],
-                                              self.prim_R[s + 1, b, pi], self.prim_t[s + 1, b, pi],
-                                              self.prim_kind[pi], self.prim_size[pi], self.prim_mu[pi],
-                                              self.softness, self.contact_margin, self.dt)
+                    v = self._node_contact(s, b, pi, i, j, k, v, heavy)
                     self.grid_v_stage[pi + 1, b, i, j, k] = v
             self.grid_v_out[b, i, j, k] = walls(v, ti.Vector([i, j, k]), self.bound, self.n_grid, self.sticky_floor)
 
     @ti.kernel
     def grid_start(self, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32, k1: ti.i32):
         for b, i, j, k in ti.ndrange(self.B, (i0, i1), (j0, j1), (k0, k1)):
-            m = self.grid_m[b, i, j, k]
-            v = ti.Vector.zero(ti.f32, 3)
-            if m > self.min_node_mass:
-                v = self.grid_v_in[b, i, j, k] / m + self.dt * self.gravity[b]
-            self.grid_v_stage[0, b, i, j, k] = v
+            self.grid_v_stage[0, b, i, j, k] = self._node_start(b, i, j, k)
 
     @ti.kernel
     def grid_contact(self, s: ti.i32, pi: ti.i32, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32,
                      k1: ti.i32):
         for b, i, j, k in ti.ndrange(self.B, (i0, i1), (j0, j1), (k0, k1)):
             v = self.grid_v_stage[self.source[pi, i, j, k], b, i, j, k]
-            xg = ti.Vector([i, j, k]) * self.dx
-            if self.grid_m[b, i, j, k] > self.min_node_mass and (xg - self.prim_t[s, b, pi]).norm_sqr() <= self.prim_reach[pi]:
-                v = primitive_contact(v, xg, self.prim_R[s, b, pi], self.prim_t[s, b, pi], self.prim_R[s + 1, b, pi],
-                                      self.prim_t[s + 1, b, pi], self.prim_kind[pi], self.prim_size[pi],
-                                      self.prim_mu[pi], self.softness, self.contact_margin, self.dt)
-            self.grid_v_stage[pi + 1, b, i, j, k] = v
+            heavy = self.grid_m[b, i, j, k] > self.min_node_mass
+            self.grid_v_stage[pi + 1, b, i, j, k] = self._node_contact(s, b, pi, i, j, k, v, heavy)
 
     @ti.kernel
     def grid_walls(self, i0: ti.i32, i1: ti.i32, j0: ti.i32, j1: ti.i32, k0: ti.i32, k1: ti.i32):
