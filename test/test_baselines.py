@@ -100,6 +100,24 @@ def test_gradient_trajectory_optimisation_lowers_a_quadratic_and_spends_its_budg
     assert np.abs(res.actions).max() <= 1.0 and res.cost == pytest.approx(prob.cost(res.actions))
 
 
+def test_gradient_trajectory_optimisation_stops_where_the_gradient_is_zero():
+    """No contact, no gradient (Wrap's hand above the sheet): Adam then leaves the actions where they are, and
+    the rest of the budget would roll out the same sequence again; the run says so and stops, with the cost
+    the whole budget would have given."""
+
+    class Flat(ToyDifferentiableProblem):
+        def costs(self, actions):
+            a = torch.as_tensor(actions, dtype=torch.float64)
+            self.evaluations += len(a)
+            return 0.0 * a.sum(dim=(-2, -1)) + 0.3  # attached to the actions, with a gradient of exactly zero
+
+    prob = Flat(np.zeros((150, 16)), n_envs=1)
+    with pytest.warns(UserWarning, match="stopped at iteration 1/20: the gradient is zero"):
+        res = GradOpt(prob, GradOptConfig(budget=20)).run()
+    assert res.evaluations == prob.evaluations == 1 and len(res.history) == 1 and not res.cancelled
+    assert res.cost == 0.3 and np.abs(res.actions).max() <= 1e-4  # the initial sequence, never moved
+
+
 class ToyLanes(ToyDifferentiableProblem):
     """DifferentiableProblem(lane_goals=...)'s interface: lane l's candidates are scored against targets[l]."""
 

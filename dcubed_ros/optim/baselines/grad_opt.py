@@ -2,12 +2,16 @@
 
 PlasticineLab's solver: the action sequence itself is the parameter, initialised near zero
 (U(-1e-4, 1e-4)), optimised by Adam with learning rate 0.1 on the task cost, clipped to [-1, 1] after every
-step, and the lowest-cost sequence seen is returned. Each iteration is one forward and one backward pass of
+step, and the lowest-cost sequence seen is returned. A step that leaves every action where it was (the
+gradient is exactly zero and Adam has no momentum, as when the hand never touches the dough: no contact, no
+gradient) is a fixed point: every later iteration would roll out the same sequence again, so the run stops
+there and returns what the whole budget would have (its row counts the rollouts it did spend). Each iteration is one forward and one backward pass of
 every trajectory; it is charged as one rollout per trajectory (the backward pass costs about two forward
 passes more on top: bench/bench_gradients.py measures it).
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,9 +74,14 @@ class GradOpt:
             opt.step()
             with torch.no_grad():
                 actions.clamp_(-1.0, 1.0)
+            fixed_point = np.array_equal(actions.detach().numpy(), current)
             stop = charge_lanes(budgets, current, c, it, total, progress, should_stop)
             group.save({"iteration": it, "actions": actions.detach().clone(), "adam": opt.state_dict(),
                         "budgets": [b.state() for b in budgets]})
+            if fixed_point and it < total:
+                warnings.warn(f"grad_opt stopped at iteration {it}/{total}: the gradient is zero and the actions "
+                              f"no longer change, so the rest of the budget would repeat the same rollout")
+                return [b.result() for b in budgets]
             if stop:
                 return [b.result(cancelled=it < total) for b in budgets]
         return [b.result() for b in budgets]
