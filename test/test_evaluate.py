@@ -2,7 +2,9 @@
 its results in the paper's layout."""
 import json
 import os
+import subprocess
 from dataclasses import asdict
+from pathlib import Path
 
 from dcubed_ros.optim.evaluate import evaluate, group_state_path, load_results, table
 
@@ -13,6 +15,9 @@ def test_runner_resumes_and_tables(tmp_path):
     rows = evaluate(**kw)
     assert len(rows) == 2 and {r["seed"] for r in rows} == {0, 1}
     assert all(r["evaluations"] == 3 and 0 <= r["normalised_improvement"] <= 1 for r in rows)
+    head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True,
+                          cwd=Path(__file__).parent).stdout.strip()
+    assert head and all(r["commit"].split("+")[0] == head for r in rows)  # which code made each row
     lines = (tmp_path / "results.jsonl").read_text().splitlines()
     # a crash left half a line behind: it is skipped and that run (only) is done again
     (tmp_path / "results.jsonl").write_text(lines[0] + "\n" + lines[1][:20])

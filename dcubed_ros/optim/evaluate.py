@@ -15,6 +15,7 @@ each result is recorded the moment it arrives.
 from __future__ import annotations
 
 import json
+import subprocess
 import time
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -147,6 +148,29 @@ def run_unit(unit, run, arch, state_dir=None, run_group=None):
     return [run(unit[0], arch)] if len(unit) == 1 else (run_group or run_cells)(unit, arch, state_dir)
 
 
+def code_version() -> str | None:
+    """The commit of the code that makes the rows ('+changes' when dcubed_ros/ or config/ differ from it), so a
+    row can be traced to the simulator it ran on; the package version when this is no git checkout."""
+    root = Path(__file__).resolve().parents[2]
+
+    def git(*args):
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=30)
+
+    try:
+        top = git("rev-parse", "--show-toplevel")
+        if top.returncode == 0 and Path(top.stdout.strip()).resolve() == root:
+            changed = git("status", "--porcelain", "--", "dcubed_ros", "config").stdout.strip()
+            return git("rev-parse", "--short=12", "HEAD").stdout.strip() + ("+changes" if changed else "")
+    except (OSError, subprocess.TimeoutExpired):
+        pass
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return "dcubed_ros " + version("dcubed_ros")
+    except PackageNotFoundError:
+        return None
+
+
 def load_results(path) -> list[dict]:
     path = Path(path)
     if not path.is_file():
@@ -205,6 +229,8 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
     out to instead of `workers` local processes. `report`: draw report.write_report()'s figures at the end.
     `together`: grad_opt and ldm_guidance cells of one task run side by side in one batched simulation, this
     many at a time (run_cells; 1: each alone)."""
+    from .baselines.resume import discard
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results_path, state_dir = out / "results.jsonl", out / "partial"  # partial: groups part way (run_cells)
@@ -214,12 +240,14 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
     todo = [RunKey(m, t, g, s, budget, samples, profile) for s in seeds for g in goals for t in tasks for m in methods]
     todo = [k for k in todo if k not in done]
     units = work_units(todo, together)
+    commit = code_version()
     log(f"{len(done)} runs already in {results_path}; {len(todo)} to go" + (f" (Ray: {ray})" if ray else ""))
     with open(results_path, "a") as f:
         if results_path.stat().st_size and not results_path.read_bytes().endswith(b"\n"):
             f.write("\n")  # end a line cut short by a crash, so the next result starts a line of its own
 
         def record(row):
+            row = {**row, "commit": row.get("commit", commit)}
             f.write(json.dumps(row) + "\n")
             f.flush()
             rows.append(row)
@@ -232,8 +260,6 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
             for row in unit_rows:
                 record(row)
             if len(unit) > 1:  # the group's rows are in: its saved state is of no more use
-                from .baselines.resume import discard
-
                 discard(group_state_path(state_dir, unit))
     (out / "table.md").write_text(table(rows))
     if report:
