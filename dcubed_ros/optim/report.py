@@ -97,7 +97,7 @@ def score_matrix(rows) -> tuple[np.ndarray, list[str], int]:
 
 def iqm_estimates(rows, reps: int = 5000, seed: int = 0) -> list[dict]:
     """IQM of the normalised improvement per label with its 95% stratified-bootstrap CI (percentile method):
-    [{label, iqm, lo, hi, runs, tasks, left_out}]."""
+    [{label, iqm, lo, hi, runs, tasks, left_out, profile, budget}]."""
     from rliable import library as rly
     from rliable import metrics
 
@@ -113,7 +113,8 @@ def iqm_estimates(rows, reps: int = 5000, seed: int = 0) -> list[dict]:
     finally:
         np.random.set_state(state)
     return [{"label": k, "iqm": float(points[k][0]), "lo": float(cis[k][0, 0]), "hi": float(cis[k][1, 0]),
-             "runs": m.shape[0], "tasks": tasks, "left_out": left_out}
+             "runs": m.shape[0], "tasks": tasks, "left_out": left_out,
+             "profile": groups[k][0]["profile"], "budget": groups[k][0]["budget"]}
             for k, (m, tasks, left_out) in matrices.items()]
 
 
@@ -136,17 +137,34 @@ def iqm_markdown(estimates: list[dict], reps: int) -> str:
 
 
 def plot_iqm(estimates: list[dict], path) -> None:
-    """IQM per method, its 95% CI as a horizontal error bar (the layout of rliable's interval plots)."""
+    """IQM per method, its 95% CI as a horizontal error bar (the layout of rliable's interval plots): one panel
+    per profile and budget, since IQMs at different budgets are not one comparison. A bar over fewer tasks
+    than its panel's others is drawn grey and says so, its IQM being over other tasks."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.5, 0.45 * len(estimates) + 1.4))
-    y = np.arange(len(estimates))[::-1]
-    iqm = np.array([e["iqm"] for e in estimates])
-    err = np.array([[e["iqm"] - e["lo"] for e in estimates], [e["hi"] - e["iqm"] for e in estimates]])
-    ax.barh(y, iqm, xerr=err, color="tab:blue", alpha=0.75, capsize=4)
-    ax.set_yticks(y, [e["label"] for e in estimates])
-    ax.set_xlim(0, max(0.05, max(e["hi"] for e in estimates) * 1.15))
-    ax.set_xlabel("IQM of the normalised improvement (95% stratified-bootstrap CI)")
-    ax.grid(axis="x", alpha=0.3)
+    panels = defaultdict(list)
+    for e in estimates:
+        panels[(e["profile"], e["budget"])].append(e)
+    keys = sorted(panels, key=lambda k: (str(k[0]), k[1]))
+    heights = [0.42 * len(panels[k]) + 0.9 for k in keys]
+    fig, axes = plt.subplots(len(keys), 1, figsize=(7.5, sum(heights) + 0.6), squeeze=False, sharex=True,
+                             gridspec_kw={"height_ratios": heights})
+    right = max(0.05, max(e["hi"] for e in estimates) * 1.5)  # room for the figures beside the bars
+    for ax, key in zip(axes[:, 0], keys):
+        group = panels[key]
+        tasks = {t for e in group for t in e["tasks"]}
+        y = np.arange(len(group))[::-1]
+        for yi, e in zip(y, group):
+            full = set(e["tasks"]) == tasks
+            ax.barh(yi, e["iqm"], xerr=[[e["iqm"] - e["lo"]], [e["hi"] - e["iqm"]]], capsize=4, alpha=0.8,
+                    color="tab:blue" if full else "0.75")
+            ax.text(e["hi"] + 0.01 * right, yi, f"{e['iqm']:.2f}  ({e['runs']} run{'s' * (e['runs'] > 1)} x {len(e['tasks'])} tasks)",
+                    va="center", fontsize=7)
+        ax.set_yticks(y, [e["label"] + ("" if set(e["tasks"]) == tasks else f" [{len(e['tasks'])} of {len(tasks)} tasks]")
+                          for e in group], fontsize=8)
+        ax.set_title(f"{key[0]} profile, budget {key[1]} rollouts ({len(tasks)} tasks)", fontsize=9)
+        ax.grid(axis="x", alpha=0.3)
+    axes[-1, 0].set_xlim(0, right)
+    axes[-1, 0].set_xlabel("IQM of the normalised improvement (95% CI)")
     _save(plt, fig, path)
 
 
