@@ -300,15 +300,29 @@ def plot_steps(rows, path) -> bool:
     from matplotlib.ticker import MaxNLocator
 
     tasks = [t for t in _tasks(rows) if any(k[1] == t for k in curves)]
+    labels = list(dict.fromkeys(label for label, _ in curves))  # labelled()'s order
+    cmap = _plt().get_cmap("tab10" if len(labels) <= 10 else "tab20")
+    colour = {label: cmap(i % cmap.N) for i, label in enumerate(labels)}  # one colour per method in every panel
+    styles = ("-", "--", ":", "-.")
     plt, fig, axes = _grid(len(tasks))
     for ax, task in zip(axes, tasks):
         for (label, t), c in curves.items():
-            if t == task:
-                ax.plot(np.arange(1, len(c) + 1), c, marker=".", label=label)
+            if t == task:  # dashes tell apart lines that coincide (dcubed_grad lies on dcubed)
+                i = labels.index(label)
+                ax.plot(np.arange(1, len(c) + 1), c, marker=".", color=colour[label], label=label,
+                        linestyle=styles[i % len(styles)] if i >= len(styles) else "-")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        _label_panel(ax, task.capitalize(), "optimisation step", "improvement of the in-loop cost")
-    _save(plt, fig, path, "Improvement over the diffusion steps: max(0, 1 - best cost so far / initial cost), "
-                          "mean over runs")
+        ax.set_title(task.capitalize())
+        ax.set_xlabel("optimisation step")
+        ax.set_ylabel("improvement of the in-loop cost")
+        ax.grid(alpha=0.3)
+    handles = [plt.Line2D([], [], color=colour[l], marker=".", label=l,
+                          linestyle=styles[i % len(styles)] if i >= len(styles) else "-") for i, l in enumerate(labels)]
+    fig.legend(handles=handles, loc="lower center", ncol=min(4, len(labels)), fontsize=8, frameon=False)
+    fig.suptitle("Improvement over the diffusion steps: max(0, 1 - best cost so far / initial cost), mean over runs")
+    fig.tight_layout(rect=(0, 0.04 * (-(-len(labels) // 4)) + 0.02, 1, 1))  # the legend's rows below the panels
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
     return True
 
 
