@@ -107,6 +107,15 @@ def test_report_draws_what_the_rows_support(tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
+def test_the_samples_ablation_compares_only_runs_every_sample_count_has(tmp_path):
+    """B = 16 run on goal 0 only, B = 8 on goals 0 and 1: a mean over both goals beside one over goal 0 would
+    compare goals, not sample counts."""
+    rows = [_row("dcubed", "flip", 0, 0.2, goal=0), _row("dcubed", "flip", 0, 0.9, goal=1),
+            _row("dcubed", "flip", 0, 0.4, goal=0, samples=16)]
+    assert report.plot_samples(rows, tmp_path / "s.png")  # drawn over goal 0
+    assert not report.plot_samples(rows[1:], tmp_path / "t.png")  # the two counts share no run: nothing to draw
+
+
 def test_report_checks_the_papers_claim_per_task():
     rows = [_row("dcubed", "folding", s, 0.5) for s in range(2)] + [_row("mppi", "folding", s, 0.4) for s in range(2)]
     rows += [_row("dcubed", "flip", 0, 0.2), _row("diffusion_es", "flip", 0, 0.3), _row("mppi", "flip", 0, 0.1)]

@@ -204,28 +204,35 @@ def default_samples(method: str, profile: str) -> int:
 
 def plot_samples(rows, path) -> bool:
     """D-Cubed's improvement (mean +- std over runs) against candidates per reverse step, per task; one line per
-    (profile, budget). Drawn when some task has dcubed rows at two or more sample counts."""
-    curves = defaultdict(lambda: defaultdict(list))  # (task, profile, budget) -> samples -> improvements
+    (profile, budget), over the (goal, seed) runs that every sample count of the line has, so that no point
+    averages other goals than its neighbours. Drawn when some task has such runs at two or more sample counts."""
+    runs = defaultdict(lambda: defaultdict(dict))  # (task, profile, budget) -> samples -> (goal, seed) -> improvement
     for r in rows:
         if r["method"] == "dcubed":
             samples = r["samples"] or default_samples("dcubed", r["profile"])
-            curves[(r["task"], r["profile"], r["budget"])][samples].append(r["normalised_improvement"])
-    curves = {k: v for k, v in curves.items() if len(v) >= 2}
+            runs[(r["task"], r["profile"], r["budget"])][samples].setdefault((r["goal"], r["seed"]),
+                                                                               r["normalised_improvement"])
+    curves = {}
+    for key, by_samples in runs.items():
+        shared = set.intersection(*(set(v) for v in by_samples.values()))
+        if len(by_samples) >= 2 and shared:
+            curves[key] = ({k: [v[run] for run in sorted(shared)] for k, v in by_samples.items()}, len(shared))
     if not curves:
         return False
     tasks = [t for t in _tasks(rows) if any(k[0] == t for k in curves)]
     plt, fig, axes = _grid(len(tasks))
     for ax, task in zip(axes, tasks):
-        for (t, profile, budget), by_samples in sorted(curves.items()):
+        for (t, profile, budget), (by_samples, n) in sorted(curves.items()):
             if t != task:
                 continue
             s = sorted(by_samples)
             mean = np.array([np.mean(by_samples[k]) for k in s])
             std = np.array([np.std(by_samples[k]) for k in s])
-            ax.errorbar(s, mean, yerr=std, marker="o", capsize=3, label=f"{profile}, budget {budget}")
+            ax.errorbar(s, mean, yerr=std, marker="o", capsize=3,
+                        label=f"{profile}, budget {budget} ({n} run{'s' * (n > 1)})")
             ax.set_xticks(s)
         _label_panel(ax, task.capitalize(), "samples per reverse step", "normalised improvement")
-    _save(plt, fig, path, "D-Cubed: number of samples (mean ± std over runs)")
+    _save(plt, fig, path, "D-Cubed: number of samples (mean ± std over the runs every count has)")
     return True
 
 
