@@ -107,13 +107,16 @@ def test_report_draws_what_the_rows_support(tmp_path):
     assert not (tmp_path / "bad").exists()
 
 
-def test_the_samples_ablation_compares_only_runs_every_sample_count_has(tmp_path):
+def test_ablations_compare_only_the_runs_every_variant_has(tmp_path):
     """B = 16 run on goal 0 only, B = 8 on goals 0 and 1: a mean over both goals beside one over goal 0 would
     compare goals, not sample counts."""
     rows = [_row("dcubed", "flip", 0, 0.2, goal=0), _row("dcubed", "flip", 0, 0.9, goal=1),
             _row("dcubed", "flip", 0, 0.4, goal=0, samples=16)]
     assert report.plot_samples(rows, tmp_path / "s.png")  # drawn over goal 0
     assert not report.plot_samples(rows[1:], tmp_path / "t.png")  # the two counts share no run: nothing to draw
+    grad = [_row("dcubed_grad", "flip", 0, 0.2, goal=1)]  # the same holds for a with/without pair
+    assert report.plot_pair(rows[:2] + grad, ("dcubed", "dcubed_grad"), "g", tmp_path / "g.png")
+    assert not report.plot_pair(rows[:1] + grad, ("dcubed", "dcubed_grad"), "g", tmp_path / "h.png")
 
 
 def test_report_checks_the_papers_claim_per_task():

@@ -202,6 +202,13 @@ def default_samples(method: str, profile: str) -> int:
     return int(config.profile(profile).get("optim", {}).get(method, {}).get("samples", 0))
 
 
+def on_shared_runs(by_variant: dict) -> tuple[dict, int]:
+    """{variant: {(goal, seed): improvement}} -> ({variant: improvements of the runs every variant has, in one
+    order}, how many runs that is): an ablation compares variants on the same goals and seeds."""
+    shared = sorted(set.intersection(*(set(v) for v in by_variant.values())))
+    return {k: [v[run] for run in shared] for k, v in by_variant.items()}, len(shared)
+
+
 def plot_samples(rows, path) -> bool:
     """D-Cubed's improvement (mean +- std over runs) against candidates per reverse step, per task; one line per
     (profile, budget), over the (goal, seed) runs that every sample count of the line has, so that no point
@@ -212,11 +219,8 @@ def plot_samples(rows, path) -> bool:
             samples = r["samples"] or default_samples("dcubed", r["profile"])
             runs[(r["task"], r["profile"], r["budget"])][samples].setdefault((r["goal"], r["seed"]),
                                                                                r["normalised_improvement"])
-    curves = {}
-    for key, by_samples in runs.items():
-        shared = set.intersection(*(set(v) for v in by_samples.values()))
-        if len(by_samples) >= 2 and shared:
-            curves[key] = ({k: [v[run] for run in sorted(shared)] for k, v in by_samples.items()}, len(shared))
+    curves = {key: on_shared_runs(by_samples) for key, by_samples in runs.items() if len(by_samples) >= 2}
+    curves = {key: c for key, c in curves.items() if c[1]}
     if not curves:
         return False
     tasks = [t for t in _tasks(rows) if any(k[0] == t for k in curves)]
@@ -237,15 +241,23 @@ def plot_samples(rows, path) -> bool:
 
 
 def plot_pair(rows, methods: tuple[str, ...], title: str, path) -> bool:
-    """Methods that differ in one ingredient, side by side per task (mean +- std over runs), at the setting
-    (profile, budget, samples) they share with the most rows. Drawn when they share a setting and a task."""
+    """Methods that differ in one ingredient, side by side per task (mean +- std over the goal x seed runs they
+    all have), at the setting (profile, budget, samples) they share with the most rows. Drawn when they share a
+    setting and a run."""
     settings = [{_setting(r) for r in rows if r["method"] == m} for m in methods]
     shared = set.intersection(*settings)
     if not shared:
         return False
     setting = max(sorted(shared), key=lambda s: sum(_setting(r) == s and r["method"] in methods for r in rows))
     rows = [r for r in rows if r["method"] in methods and _setting(r) == setting]
-    tasks = [t for t in _tasks(rows) if all(any(r["method"] == m and r["task"] == t for r in rows) for m in methods)]
+    per_task = {}
+    for t in _tasks(rows):
+        runs = {m: {(r["goal"], r["seed"]): r["normalised_improvement"] for r in rows if r["method"] == m
+                    and r["task"] == t} for m in methods}
+        values, n = on_shared_runs(runs)
+        if n:
+            per_task[t] = values
+    tasks = list(per_task)
     if not tasks:
         return False
     plt = _plt()
@@ -253,12 +265,12 @@ def plot_pair(rows, methods: tuple[str, ...], title: str, path) -> bool:
     width = 0.8 / len(methods)
     x = np.arange(len(tasks))
     for i, m in enumerate(methods):
-        v = [[r["normalised_improvement"] for r in rows if r["method"] == m and r["task"] == t] for t in tasks]
+        v = [per_task[t][m] for t in tasks]
         ax.bar(x + (i - (len(methods) - 1) / 2) * width, [np.mean(a) for a in v], width,
                yerr=[np.std(a) for a in v], capsize=3, label=f"{m} (n={sum(map(len, v))})")
     ax.set_xticks(x, [t.capitalize() for t in tasks])
     ax.set_ylabel("normalised improvement")
-    ax.set_title(f"{title}\n({_describe(setting)}; mean ± std over runs)", fontsize=10)
+    ax.set_title(f"{title}\n({_describe(setting)}; mean ± std over the runs both have)", fontsize=10)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
     _save(plt, fig, path)
