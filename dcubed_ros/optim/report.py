@@ -157,8 +157,8 @@ def plot_iqm(estimates: list[dict], path) -> None:
             full = set(e["tasks"]) == tasks
             ax.barh(yi, e["iqm"], xerr=[[e["iqm"] - e["lo"]], [e["hi"] - e["iqm"]]], capsize=4, alpha=0.8,
                     color="tab:blue" if full else "0.75")
-            ax.text(e["hi"] + 0.01 * right, yi, f"{e['iqm']:.2f}  ({e['runs']} run{'s' * (e['runs'] > 1)} x {len(e['tasks'])} tasks)",
-                    va="center", fontsize=7)
+            runs = f"{e['runs']} run{'s' * (e['runs'] > 1)} x {len(e['tasks'])} tasks"
+            ax.text(e["hi"] + 0.01 * right, yi, f"{e['iqm']:.2f}  ({runs})", va="center", fontsize=7)
         ax.set_yticks(y, [e["label"] + ("" if set(e["tasks"]) == tasks else f" [{len(e['tasks'])} of {len(tasks)} tasks]")
                           for e in group], fontsize=8)
         ax.set_title(f"{key[0]} profile, budget {key[1]} rollouts ({len(tasks)} tasks)", fontsize=9)
@@ -320,23 +320,21 @@ def plot_steps(rows, path) -> bool:
 
     tasks = [t for t in _tasks(rows) if any(k[1] == t for k in curves)]
     labels = list(dict.fromkeys(label for label, _ in curves))  # labelled()'s order
-    cmap = _plt().get_cmap("tab10" if len(labels) <= 10 else "tab20")
-    colour = {label: cmap(i % cmap.N) for i, label in enumerate(labels)}  # one colour per method in every panel
-    styles = ("-", "--", ":", "-.")
     plt, fig, axes = _grid(len(tasks))
+    cmap = plt.get_cmap("tab10" if len(labels) <= 10 else "tab20")
+    # one colour and dash per method in every panel (the dashes tell apart lines that coincide)
+    style = {label: dict(color=cmap(i % cmap.N), linestyle=("-", "--", ":", "-.")[i % 4], marker=".")
+             for i, label in enumerate(labels)}
     for ax, task in zip(axes, tasks):
         for (label, t), c in curves.items():
-            if t == task:  # dashes tell apart lines that coincide (dcubed_grad lies on dcubed)
-                i = labels.index(label)
-                ax.plot(np.arange(1, len(c) + 1), c, marker=".", color=colour[label], label=label,
-                        linestyle=styles[i % len(styles)] if i >= len(styles) else "-")
+            if t == task:
+                ax.plot(np.arange(1, len(c) + 1), c, label=label, **style[label])
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_title(task.capitalize())
         ax.set_xlabel("optimisation step")
         ax.set_ylabel("improvement of the in-loop cost")
         ax.grid(alpha=0.3)
-    handles = [plt.Line2D([], [], color=colour[l], marker=".", label=l,
-                          linestyle=styles[i % len(styles)] if i >= len(styles) else "-") for i, l in enumerate(labels)]
+    handles = [plt.Line2D([], [], label=label, **style[label]) for label in labels]
     fig.legend(handles=handles, loc="lower center", ncol=min(4, len(labels)), fontsize=8, frameon=False)
     fig.suptitle("Improvement over the diffusion steps: max(0, 1 - best cost so far / initial cost), mean over runs")
     fig.tight_layout(rect=(0, 0.04 * (-(-len(labels) // 4)) + 0.02, 1, 1))  # the legend's rows below the panels

@@ -2,12 +2,14 @@
 
 PlasticineLab's solver: the action sequence itself is the parameter, initialised near zero
 (U(-1e-4, 1e-4)), optimised by Adam with learning rate 0.1 on the task cost, clipped to [-1, 1] after every
-step, and the lowest-cost sequence seen is returned. A step that leaves every action where it was (the
-gradient is exactly zero and Adam has no momentum, as when the hand never touches the dough: no contact, no
-gradient) is a fixed point: every later iteration would roll out the same sequence again, so the run stops
-there and returns what the whole budget would have (its row counts the rollouts it did spend). Each iteration is one forward and one backward pass of
+step, and the lowest-cost sequence seen is returned. Each iteration is one forward and one backward pass of
 every trajectory; it is charged as one rollout per trajectory (the backward pass costs about two forward
 passes more on top: bench/bench_gradients.py measures it).
+
+A step that leaves every action where it was (the gradient exactly zero and Adam without momentum, as when
+the hand never touches the dough: no contact, no gradient) is a fixed point: every later iteration would
+roll out the same sequence again, so the run stops there with what the whole budget would have given (its
+row counts the rollouts it did spend).
 """
 from __future__ import annotations
 
