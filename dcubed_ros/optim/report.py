@@ -152,15 +152,15 @@ def plot_iqm(estimates: list[dict], path) -> None:
     for ax, key in zip(axes[:, 0], keys):
         group = panels[key]
         tasks = {t for e in group for t in e["tasks"]}
-        y = np.arange(len(group))[::-1]
+        y, names = np.arange(len(group))[::-1], []
         for yi, e in zip(y, group):
             full = set(e["tasks"]) == tasks
+            names.append(e["label"] + ("" if full else f" [{len(e['tasks'])} of {len(tasks)} tasks]"))
             ax.barh(yi, e["iqm"], xerr=[[e["iqm"] - e["lo"]], [e["hi"] - e["iqm"]]], capsize=4, alpha=0.8,
                     color="tab:blue" if full else "0.75")
             runs = f"{e['runs']} run{'s' * (e['runs'] > 1)} x {len(e['tasks'])} tasks"
             ax.text(e["hi"] + 0.01 * right, yi, f"{e['iqm']:.2f}  ({runs})", va="center", fontsize=7)
-        ax.set_yticks(y, [e["label"] + ("" if set(e["tasks"]) == tasks else f" [{len(e['tasks'])} of {len(tasks)} tasks]")
-                          for e in group], fontsize=8)
+        ax.set_yticks(y, names, fontsize=8)
         ax.set_title(f"{key[0]} profile, budget {key[1]} rollouts ({len(tasks)} tasks)", fontsize=9)
         ax.grid(axis="x", alpha=0.3)
     axes[-1, 0].set_xlim(0, right)
@@ -186,10 +186,11 @@ def _label_panel(ax, title: str, xlabel: str, ylabel: str):
     ax.legend(fontsize=8)
 
 
-def _save(plt, fig, path, suptitle: str | None = None):
+def _save(plt, fig, path, suptitle: str | None = None, rect=(0, 0, 1, 1)):
+    """`rect`: the part of the figure the panels are laid out in (room left for a figure legend)."""
     if suptitle:
         fig.suptitle(suptitle)
-    fig.tight_layout()
+    fig.tight_layout(rect=rect)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -336,10 +337,8 @@ def plot_steps(rows, path) -> bool:
         ax.grid(alpha=0.3)
     handles = [plt.Line2D([], [], label=label, **style[label]) for label in labels]
     fig.legend(handles=handles, loc="lower center", ncol=min(4, len(labels)), fontsize=8, frameon=False)
-    fig.suptitle("Improvement over the diffusion steps: max(0, 1 - best cost so far / initial cost), mean over runs")
-    fig.tight_layout(rect=(0, 0.04 * (-(-len(labels) // 4)) + 0.02, 1, 1))  # the legend's rows below the panels
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(plt, fig, path, "Improvement over the diffusion steps: max(0, 1 - best cost so far / initial cost), "
+                          "mean over runs", rect=(0, 0.04 * (-(-len(labels) // 4)) + 0.02, 1, 1))  # legend below
     return True
 
 
