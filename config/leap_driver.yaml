@@ -23,7 +23,15 @@ leap_driver:
     latency_timer_ms: 16.0        # dynamixel-sdk read timeouts; set 1 together with the FTDI latency_timer = 1
     bus_watchdog_ms: 0            # Bus Watchdog(98): motors stop when the bus is quiet this long; 0 = off
     error_poll_hz: 5.0            # Hardware Error Status(70) polled this often (the alert bit is checked on every read)
-    reconnect_period_s: 1.0       # after a disconnect or a silent motor, try again this often
+    reconnect_period_s: 0.5       # after a disconnect, a silent motor or a quiet bus, try again this often
+    log_summary_period_s: 5.0     # a fault that lasts, or an error that repeats, is summed up in one line this often
+    # Heat (thermal.py): Present Temperature(146) is read at a low rate; near a motor's Temperature Limit(31)
+    # (70 degC by default: there it shuts itself down, torque off) the driver warns, then lowers its current cap.
+    temperature_poll_hz: 1.0      # 0 = never read
+    temperature_warn_margin_c: 10.0    # one warning per motor this far below its limit
+    temperature_derate_margin_c: 5.0   # this far below it, the motor's Goal Current drops to temperature_derate_current_ma
+    temperature_derate_current_ma: 200 # the lowered cap (less heat, as current squared; less grip)
+    temperature_hysteresis_c: 3.0      # cool this far below a threshold before warning again / getting the full cap back
     trajectory_topic: /dcubed/trajectory
     joint_states_topic: /leap_hand/joint_states
     cmd_topic: /leap_hand/cmd

@@ -233,8 +233,85 @@ def test_an_sdk_exception_does_not_leave_the_port_busy(client, monkeypatch):
     monkeypatch.setattr(client.ph, "fastSyncReadRx", broken)
     assert len(client.read_state().ids) == 16  # the classic sync read took over
     assert client.stats["fast_read_failures"] == 1
-    monkeypatch.setattr(client.ph, "readRx", broken)
+    monkeypatch.setattr(client.ph, "rxPacket", broken)
     with pytest.raises(CommunicationError, match="IndexError"):
         client.read_state()
+    assert not client.port.is_using
     monkeypatch.undo()
     assert len(client.read_state().ids) == 16
+
+
+def test_whole_bus_quiet_is_named_at_once_and_never_leaves_the_port_busy(client, bus):
+    """The path of issue 23: every motor silent. One read names all 16 (no ping per motor), a read of no
+    motor makes no transfer, and the port is never left "in use" after a failed transfer."""
+    import time
+
+    bus.power_off()
+    t0 = time.monotonic()
+    with pytest.raises(MotorNotResponding) as info:
+        client.read_state()
+    assert info.value.motor_ids == tuple(range(16))
+    assert time.monotonic() - t0 < 1.0  # three timeouts of a few ms, not 48 pings
+    assert not client.port.is_using
+    n = len(bus.packets())
+    assert client.read_state(()).ids == () and len(bus.packets()) == n
+    assert client.census(range(16)) == [] and not client.port.is_using
+    bus.power_on()
+    assert client.census(range(16)) == list(range(16))
+    assert len(client.read_state().ids) == 16
+
+
+def test_recover_configures_motors_that_lost_power_and_leaves_the_others(client, bus):
+    client.config.max_joint_speed = 0.0
+    client.write_positions(np.full(16, 0.3))
+    held = conversions.sim_to_ticks(client.commanded)
+    bus.power_off([2, 9])
+    bus.motors[9].poke("present_position", 2300)  # moved by hand while limp
+    bus.power_on([2, 9])
+    bus.factory_reset(9)
+    assert bus.value(9, "operating_mode") == ct.MODE_POSITION and bus.value(2, "torque_enable") == 0
+    bus.clear_record()
+    configured, errors = client.recover(range(16))
+    assert configured == [2, 9] and errors == {}
+    assert bus.values("torque_enable") == [1] * 16 and bus.values("goal_current") == [350] * 16
+    assert bus.value(9, "operating_mode") == ct.MODE_CURRENT_BASED_POSITION and bus.value(9, "return_delay_time") == 0
+    assert bus.value(9, "goal_position") == 2300  # holds where it is: no jump back
+    assert [bus.value(i, "goal_position") for i in range(16) if i not in (2, 9)] == \
+        [held[i] for i in range(16) if i not in (2, 9)]
+    assert {w.motor_id for w in bus.writes(ct.GOAL_POSITION.address)} <= {2, 9}
+
+
+def test_temperatures_and_a_lower_current_cap_that_configure_keeps(client, bus):
+    temps = client.read_temperatures()
+    assert sorted(temps) == list(range(16)) and all(20 <= t <= 30 for t in temps.values())
+    assert client.temperature_limits == {i: 70 for i in range(16)}
+    client.set_current_cap([4], 120)
+    assert bus.value(4, "goal_current") == 120
+    bus.power_off([4])
+    bus.power_on([4])
+    assert client.recover([4]) == ([4], {})
+    assert bus.value(4, "goal_current") == 120  # still derated after the motor's reboot
+    client.set_current_cap([4], None)
+    assert bus.value(4, "goal_current") == 350
+
+
+def test_an_adapter_gone_on_a_real_pty_is_a_disconnect(tmp_path):
+    """A pty whose other end closes fails as a pulled USB adapter: EIO from termios (tcflush) and from
+    pyserial. Each is BusDisconnected, the open fails while the path is gone, and the port comes back."""
+    from dcubed_ros.bus.pty_server import PtyServer
+
+    link = str(tmp_path / "leap_hand")
+    with PtyServer(link=link) as server:
+        c = LeapHandClient(HandConfig(port=link, latency_timer_ms=50))
+        c.start()
+        server.unplug()
+        with pytest.raises(BusDisconnected):
+            c.read_state()
+        assert not c.connected
+        with pytest.raises(BusDisconnected, match="cannot open"):
+            c.open()
+        server.replug()
+        c.open()
+        assert c.recover(range(16)) == ([], {})  # the motors kept power: nothing to configure
+        assert len(c.read_state().ids) == 16
+        c.close()

@@ -196,7 +196,7 @@ def test_silent_motor_stops_holds_others_and_recovers(rig):
     rig.bus.silence(5)
     assert exe.wait(5.0)
     assert exe.code == streamer.HARDWARE_FAULT and "motor 5 (middle_mcp_forward)" in exe.message
-    assert rig.status.state == "fault" and rig.status.fault_motors == (5,)
+    assert rig.status.state in ("fault", "retrying") and rig.status.fault_motors == (5,)
     held = conversions.sim_to_ticks(rig.client.commanded)
     assert wait_for(lambda: rig.states and 5 not in rig.states[-1].ids and len(rig.states[-1].ids) == 15)
     others = [i for i in range(16) if i != 5]
@@ -207,7 +207,7 @@ def test_silent_motor_stops_holds_others_and_recovers(rig):
     assert again.wait(1.0) and again.code == streamer.HARDWARE_FAULT and "motor 5" in again.message
     assert rig.bus.writes(ct.GOAL_POSITION.address) == []
     rig.bus.silence(5, False)
-    assert wait_for(lambda: rig.status.state == "running")
+    assert wait_for(lambda: rig.status.state == "streaming")
     assert wait_for(lambda: len(rig.states[-1].ids) == 16)
     assert any(s.level == "error" for s in rig.statuses)
 
@@ -219,11 +219,11 @@ def test_disconnect_stops_and_reconnects(rig):
     rig.bus.disconnect()
     assert exe.wait(5.0)
     assert exe.code == streamer.HARDWARE_FAULT and "disconnected" in exe.message
-    assert rig.status.state == "disconnected"
+    assert rig.status.state in ("fault", "retrying") and "disconnected" in rig.status.message
     held = conversions.sim_to_ticks(rig.client.commanded)
     assert rig.bus.values("goal_position") == list(held)  # the motors keep holding on their own
     rig.bus.reconnect()
-    assert wait_for(lambda: rig.status.state == "running")
+    assert wait_for(lambda: rig.status.state == "streaming")
     exe = rig.execute(validate_trajectory(NAMES, [0.3], [q_of(0.2)]))
     assert exe.wait(5.0) and exe.code == streamer.SUCCESSFUL
 
@@ -239,7 +239,7 @@ def test_overload_stops_and_reboot_recovers(rig):
     assert rig.bus.value(12, "torque_enable") == 0  # the motor shut itself down
     assert rig.bus.value(0, "torque_enable") == 1
     assert rig.reboot_faulted() == [12]
-    assert rig.bus.value(12, "torque_enable") == 1 and rig.status.state == "running"
+    assert rig.bus.value(12, "torque_enable") == 1 and rig.status.state == "streaming"
 
 
 def test_one_crc_error_does_not_stop_a_trajectory_but_persistent_ones_do(rig):

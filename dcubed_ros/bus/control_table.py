@@ -155,6 +155,8 @@ GOAL_POSITION = BY_NAME["goal_position"]
 PRESENT_CURRENT = BY_NAME["present_current"]
 PRESENT_VELOCITY = BY_NAME["present_velocity"]
 PRESENT_POSITION = BY_NAME["present_position"]
+PRESENT_TEMPERATURE = BY_NAME["present_temperature"]
+TEMPERATURE_LIMIT = BY_NAME["temperature_limit"]
 
 # Present Current(126, 2) + Present Velocity(128, 4) + Present Position(132, 4): one 10-byte block.
 STATE_ADDRESS = PRESENT_CURRENT.address

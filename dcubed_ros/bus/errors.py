@@ -10,6 +10,10 @@ def motor_label(dxl_id: int) -> str:
 
 
 def motors_label(ids) -> str:
+    """The motors by ID and joint; the whole hand as 'all 16 motors' (a line of 16 names reads badly)."""
+    ids = list(ids)
+    if sorted(ids) == list(range(len(JOINT_NAMES))):
+        return f"all {len(JOINT_NAMES)} motors"
     return ", ".join(motor_label(i) for i in ids)
 
 

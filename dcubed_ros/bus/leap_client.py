@@ -13,15 +13,25 @@ official API lacks them:
 * one fast sync read (0x8A) of present current + velocity + position for all motors, with the classic
   sync read as a fallback; the status error byte of every motor is kept (dynamixel-sdk's group readers
   drop it), so a hardware alert is seen on the next read, and Hardware Error Status(70) is polled too;
-* a failed read raises (naming the silent motors); a stale reading is never returned as new;
-* a real lock around the port (the SDK's ``is_using`` is a flag, not a lock), and an SDK call that
-  raises (a vanished USB adapter) leaves the port usable for a reconnect.
+* a failed read raises (naming the silent motors); a stale reading is never returned as new. The classic
+  sync read collects every status packet that arrives in one transfer, so a whole bus gone quiet is
+  named in two timeouts, not a ping per motor;
+* a real lock around the port (the SDK's ``is_using`` is a flag, not a lock), so the flag is cleared after
+  every transfer, failed or not: the SDK sets it in ``txPacket`` and clears it only at the end of a
+  receive, so a sync read that never received (no motor asked, an exception, an early return) would
+  leave every later call answering "Port is in use!". A vanished USB adapter (EIO from termios too)
+  is ``BusDisconnected``, and the port can be opened again;
+* after a fault, ``recover`` finds the motors that lost their settings (a power cycle resets RAM; a spare
+  motor has factory EEPROM) and configures them again, holding where they are; the others kept holding;
+* a current cap per motor (``set_current_cap``, used to derate a hot motor) that ``configure`` keeps, and
+  Present Temperature(146) and Temperature Limit(31) read as group reads.
 
 Positions are in sim radians (hand convention: 0 = flat open hand), velocities in rad/s, currents in mA.
 """
 from __future__ import annotations
 
 import logging
+import termios
 import threading
 import time
 from dataclasses import dataclass, field
@@ -31,7 +41,7 @@ import numpy as np
 from ..hand import JOINT_NAMES, LOWER, MOTOR_IDS, NUM_JOINTS, UPPER, conversions
 from . import control_table as ct
 from .errors import (BusDisconnected, BusError, CommunicationError, HardwareFault, MotorConfigError,
-                     MotorNotResponding, motor_label)
+                     MotorNotResponding, motor_label, motors_label)
 
 log = logging.getLogger("dcubed_ros.bus.leap_client")
 
@@ -109,23 +119,29 @@ class LeapHandClient:
         self.commanded: np.ndarray | None = None  # sim rad, last goal written
         self._last_write_time: float | None = None
         self._writer = None
+        self.caps = {i: int(cfg.current_limit_ma) for i in self.ids}  # Goal Current per motor (mA)
+        self.temperature_limits: dict[int, int] = {}  # Temperature Limit(31) per motor, read by configure
         self.stats = {"fast_reads": 0, "classic_reads": 0, "fast_read_failures": 0, "writes": 0}
 
     # --- low-level helpers --------------------------------------------------------------------------------
 
-    def _sdk_call(self, fn, *args):
-        """Run one SDK call; a serial exception (vanished adapter) becomes BusDisconnected."""
+    def _sdk_call(self, fn, *args, rx_follows: bool = False):
+        """Run one SDK call; a serial exception (vanished adapter) becomes BusDisconnected. The port's
+        ``is_using`` is cleared afterwards, unless ``rx_follows`` (a sync read's Tx that succeeded: its
+        receive comes next and clears it)."""
+        ok = False
         try:
-            return fn(*args)
-        except (OSError, self._serial_exception()) as e:
-            if self.port is not None:
-                self.port.is_using = False
+            out = fn(*args)
+            ok = True
+            return out
+        except (OSError, termios.error, self._serial_exception()) as e:
             self.connected = False
             raise BusDisconnected(f"serial port {self.config.port}: {e}") from e
         except Exception as e:  # noqa: BLE001 (an SDK parsing slip on a garbled packet)
-            if self.port is not None:
-                self.port.is_using = False  # else every later call is COMM_PORT_BUSY
             raise CommunicationError(f"dynamixel-sdk {getattr(fn, '__name__', 'call')}: {e!r}") from e
+        finally:
+            if self.port is not None and not (rx_follows and ok and out == self.sdk.COMM_SUCCESS):
+                self.port.is_using = False  # else every later call is COMM_PORT_BUSY
 
     @staticmethod
     def _serial_exception():
@@ -137,8 +153,6 @@ class LeapHandClient:
         if result != self.sdk.COMM_SUCCESS:
             if result == self.sdk.COMM_RX_TIMEOUT:
                 raise MotorNotResponding([dxl_id], what)
-            if result == self.sdk.COMM_PORT_BUSY:
-                self.port.is_using = False
             raise CommunicationError(f"{motor_label(dxl_id)}: {what}: {self.ph.getTxRxResult(result)}", [dxl_id])
         if error & 0x7F:
             raise MotorConfigError(f"{motor_label(dxl_id)}: {what}: {self.ph.getRxPacketError(error)}", [dxl_id])
@@ -148,11 +162,8 @@ class LeapHandClient:
         a lost or corrupt packet is retried, a status error is not."""
         for _attempt in range(self.config.retries + 1):
             out = self._sdk_call(fn, *args)
-            result = out[-2]
-            if result == self.sdk.COMM_SUCCESS:
+            if out[-2] == self.sdk.COMM_SUCCESS:
                 break
-            if result == self.sdk.COMM_PORT_BUSY:
-                self.port.is_using = False
         return out
 
     def _write(self, dxl_id: int, f: ct.Field, value: int) -> int:
@@ -168,6 +179,11 @@ class LeapHandClient:
         value, result, error = self._retrying(fn, self.port, dxl_id, f.address)
         self._check(dxl_id, result, error, f"read {f.name}")
         return conversions.to_signed(value, 8 * f.size) if f.signed else value
+
+    def _read_many(self, ids, f: ct.Field) -> dict[int, int]:
+        """One field of ``ids`` by one group read."""
+        blocks, _ = self._group_read(tuple(ids), f.address, f.size)
+        return {i: int.from_bytes(blocks[i], "little", signed=f.signed) for i in ids}
 
     def _sync_write(self, f: ct.Field, values: dict[int, int]) -> None:
         group = self.sdk.GroupSyncWrite(self.port, self.ph, f.address, f.size)
@@ -242,33 +258,36 @@ class LeapHandClient:
 
     def configure(self, ids=None) -> None:
         """The start-up sequence on ``ids`` (all motors by default); the motors end holding their present
-        position with torque on."""
+        position with torque on. Registers are read by group reads (a handful of transfers for 16 motors,
+        so a recovery after a power cut takes a fraction of a second)."""
         cfg = self.config
         ids = tuple(self.ids if ids is None else ids)
         with self.lock:
             # Motors left in hardware-error shutdown are limp; a reboot clears the error.
-            errors = {i: self._read(i, ct.HARDWARE_ERROR_STATUS) for i in ids}
-            errors = {i: b for i, b in errors.items() if b}
+            errors = {i: b for i, b in self._read_many(ids, ct.HARDWARE_ERROR_STATUS).items() if b}
             if errors:
                 if not cfg.reboot_on_start_error:
                     raise HardwareFault(errors)
                 log.warning("rebooting motors in hardware error: %s", HardwareFault(errors))
                 for i in errors:
                     self._reboot_one(i)
-            limits = {i: self._read(i, ct.CURRENT_LIMIT) for i in ids}
-            low = [i for i, lim in limits.items() if cfg.current_limit_ma > lim]
+            caps = {i: self.caps[i] for i in ids}
+            limits = self._read_many(ids, ct.CURRENT_LIMIT)
+            low = [i for i, lim in limits.items() if caps[i] > lim]
             if low:
                 raise MotorConfigError(
-                    f"current cap {cfg.current_limit_ma} mA exceeds Current Limit(38) of " + ", ".join(
-                        f"{motor_label(i)} ({limits[i]} mA)" for i in low), low)
+                    "current cap exceeds Current Limit(38) of " + ", ".join(
+                        f"{motor_label(i)} ({caps[i]} > {limits[i]} mA)" for i in low), low)
+            self.temperature_limits.update(self._read_many(ids, ct.TEMPERATURE_LIMIT))
             # EEPROM writes need torque off: Operating Mode 5 and Return Delay Time.
-            modes = {i: self._read(i, ct.OPERATING_MODE) for i in ids}
-            delays = {i: self._read(i, ct.RETURN_DELAY_TIME) for i in ids}
+            modes = self._read_many(ids, ct.OPERATING_MODE)
+            delays = self._read_many(ids, ct.RETURN_DELAY_TIME)
             rdt = int(round(cfg.return_delay_us / 2))
             need_eeprom = [i for i in ids if modes[i] != ct.MODE_CURRENT_BASED_POSITION or delays[i] != rdt]
             if need_eeprom:
+                torque = self._read_many(need_eeprom, ct.TORQUE_ENABLE)
                 for i in need_eeprom:
-                    if self._read(i, ct.TORQUE_ENABLE):
+                    if torque[i]:
                         log.warning("%s: torque off to change Operating Mode/Return Delay Time", motor_label(i))
                         self._write(i, ct.TORQUE_ENABLE, 0)
                 self._sync_write(ct.OPERATING_MODE, {i: ct.MODE_CURRENT_BASED_POSITION for i in need_eeprom})
@@ -280,15 +299,15 @@ class LeapHandClient:
             gains = self._gains(ids)
             for f, values in gains.items():
                 self._sync_write(f, values)
-            self._sync_write(ct.GOAL_CURRENT, {i: cfg.current_limit_ma for i in ids})
+            self._sync_write(ct.GOAL_CURRENT, caps)
             wd = int(round(cfg.bus_watchdog_ms / 20.0))
-            if wd or any(self._read(i, ct.BUS_WATCHDOG) for i in ids):
+            if wd or any(self._read_many(ids, ct.BUS_WATCHDOG).values()):
                 for i in ids:
                     self._write(i, ct.BUS_WATCHDOG, 0)  # clears a tripped watchdog too
                     if wd:
                         self._write(i, ct.BUS_WATCHDOG, wd)
             # Hold where the fingers are (inside the limits): no jump when torque comes on.
-            present = {i: self._read(i, ct.PRESENT_POSITION) for i in ids}
+            present = self._read_many(ids, ct.PRESENT_POSITION)
             lo, hi = conversions.limit_ticks()
             hold = {i: int(np.clip(present[i], lo[i], hi[i])) for i in ids}
             self._sync_write(ct.GOAL_POSITION, hold)
@@ -297,7 +316,7 @@ class LeapHandClient:
             # Read everything back: sync writes have no status reply.
             for f, values in gains.items():
                 self._verify(ids, f, values)
-            self._verify(ids, ct.GOAL_CURRENT, {i: cfg.current_limit_ma for i in ids})
+            self._verify(ids, ct.GOAL_CURRENT, caps)
             self._verify(ids, ct.GOAL_POSITION, hold)
             self._verify(ids, ct.TORQUE_ENABLE, {i: 1 for i in ids})
             commanded = self.commanded.copy() if self.commanded is not None else np.zeros(NUM_JOINTS)
@@ -305,6 +324,37 @@ class LeapHandClient:
                 commanded[i] = conversions.ticks_to_sim(hold[i])
             self.commanded = commanded
             self._last_write_time = time.monotonic()
+
+    def settings_kept(self, ids) -> list[int]:
+        """Those of ``ids`` that still hold what ``configure`` set (torque on in mode 5 with our gains,
+        Return Delay Time and current cap) and report no hardware error: after a bus outage they kept
+        holding their goal. The others lost power (a boot resets RAM) or are another motor."""
+        ids = tuple(ids)
+        with self.lock:
+            got = {f: self._read_many(ids, f) for f in (ct.TORQUE_ENABLE, ct.OPERATING_MODE, ct.RETURN_DELAY_TIME,
+                                                         ct.GOAL_CURRENT, ct.HARDWARE_ERROR_STATUS)}
+            gains = self._gains(ids)
+            got_gains = {f: self._read_many(ids, f) for f in gains}
+        rdt = int(round(self.config.return_delay_us / 2))
+        return [i for i in ids if got[ct.TORQUE_ENABLE][i] == 1 and got[ct.HARDWARE_ERROR_STATUS][i] == 0
+                and got[ct.OPERATING_MODE][i] == ct.MODE_CURRENT_BASED_POSITION
+                and got[ct.RETURN_DELAY_TIME][i] == rdt and got[ct.GOAL_CURRENT][i] == self.caps[i]
+                and all(got_gains[f][i] == v[i] for f, v in gains.items())]
+
+    def recover(self, ids) -> tuple[list[int], dict[int, int]]:
+        """Motors answering again after a fault: configure again those that lost their settings (goal :=
+        present position before torque, so nothing jumps); the others kept holding their goal. A motor
+        reporting a hardware error is left as it is (a reboot is the operator's call). Returns the motors
+        configured and the hardware error bits of those left alone."""
+        ids = tuple(ids)
+        with self.lock:
+            errors = {i: b for i, b in self._read_many(ids, ct.HARDWARE_ERROR_STATUS).items() if b}
+            healthy = [i for i in ids if i not in errors]
+            kept = set(self.settings_kept(healthy)) if healthy else set()
+            lost = [i for i in healthy if i not in kept]
+            if lost:
+                self.configure(lost)
+            return lost, errors
 
     def _gains(self, ids) -> dict[ct.Field, dict[int, int]]:
         cfg = self.config
@@ -317,11 +367,8 @@ class LeapHandClient:
                 ct.POSITION_D_GAIN: {i: scaled(cfg.kd, i) for i in ids}}
 
     def _verify(self, ids, f: ct.Field, expected: dict[int, int]) -> None:
-        wrong = {}
-        for i in ids:
-            got = self._read(i, f)
-            if got != expected[i]:
-                wrong[i] = got
+        got = self._read_many(ids, f)
+        wrong = {i: v for i, v in got.items() if v != expected[i]}
         if wrong:
             raise MotorConfigError(f"{f.name} did not take: " + ", ".join(
                 f"{motor_label(i)} reads {v}, wrote {expected[i]}" for i, v in wrong.items()), sorted(wrong))
@@ -345,18 +392,28 @@ class LeapHandClient:
                 self._reboot_one(i)
             self.configure(ids)
 
-    def reconnect(self) -> None:
+    def reconnect(self) -> list[int]:
         """Reopen the port after a disconnect; motors that kept their settings keep holding their goal,
-        the others are configured again."""
+        the others are configured again (returned)."""
         with self.lock:
             self.open()
             self.ping_all()
-            lost = [i for i in self.ids if self._read(i, ct.TORQUE_ENABLE) != 1
-                    or self._read(i, ct.OPERATING_MODE) != ct.MODE_CURRENT_BASED_POSITION
-                    or self._read(i, ct.GOAL_CURRENT) != self.config.current_limit_ma]
-            if lost:
-                log.warning("reconfiguring after reconnect: %s", ", ".join(map(motor_label, lost)))
-                self.configure(lost)
+            return self.recover(self.ids)
+
+    def set_current_cap(self, ids, milliamps: int | None) -> None:
+        """Goal Current(102) of ``ids`` (RAM, written with torque on): the current cap in mode 5; None
+        puts back the configured ``current_limit_ma``. ``configure`` keeps it."""
+        value = int(self.config.current_limit_ma if milliamps is None else milliamps)
+        with self.lock:
+            for i in ids:
+                self._write(i, ct.GOAL_CURRENT, value)
+                self.caps[i] = value
+
+    def read_temperatures(self, ids=None) -> dict[int, int]:
+        """Present Temperature(146) of ``ids`` (default all), degC, by one group read."""
+        ids = tuple(self.ids if ids is None else ids)
+        with self.lock:
+            return self._read_many(ids, ct.PRESENT_TEMPERATURE)
 
     def set_torque(self, enabled: bool, ids=None) -> None:
         """Torque on (holding the present position) or off (limp) for ``ids`` (default all)."""
@@ -414,8 +471,6 @@ class LeapHandClient:
                 w.addParam(i, list(conversions.to_unsigned(int(ticks[i]), 32).to_bytes(4, "little")))
             result = self._sdk_call(w.txPacket)
             if result != self.sdk.COMM_SUCCESS:
-                if result == self.sdk.COMM_PORT_BUSY:
-                    self.port.is_using = False
                 raise CommunicationError(f"sync write goal positions: {self.ph.getTxRxResult(result)}")
             self.commanded = q
             self._last_write_time = now
@@ -450,7 +505,7 @@ class LeapHandClient:
     def _fast_read(self, ids, address, length):
         """Fast sync read; returns ({id: data}, {id: error}) or None on failure."""
         n = len(ids)
-        result = self._sdk_call(self.ph.syncReadTx, self.port, address, length, list(ids), n, True)
+        result = self._sdk_call(self.ph.syncReadTx, self.port, address, length, list(ids), n, True, rx_follows=True)
         if result != self.sdk.COMM_SUCCESS:
             return None
         data, result, _ = self._sdk_call(self.ph.fastSyncReadRx, self.port, self.sdk.BROADCAST_ID, n * (length + 4))
@@ -466,25 +521,58 @@ class LeapHandClient:
             blocks[dxl_id] = bytes(data[off + 2:off + 2 + length])
         return blocks, errors
 
-    def _classic_read(self, ids, address, length):
-        """Classic sync read; returns ({id: data}, {id: error}) or raises naming silent motors."""
-        n = len(ids)
-        result = self._sdk_call(self.ph.syncReadTx, self.port, address, length, list(ids), n, False)
+    def _collect(self, ids, address, length):
+        """One classic sync read: every good status packet that arrives before the SDK's timeout, by motor.
+        Returns ({id: data}, {id: error}, number of corrupt packets); a silent motor is missing. (The SDK's
+        ``readRx`` would drop the packets of the motors after a silent one while looking for it.)"""
+        result = self._sdk_call(self.ph.syncReadTx, self.port, address, length, list(ids), len(ids), False,
+                                rx_follows=True)
         if result != self.sdk.COMM_SUCCESS:
             raise CommunicationError(f"sync read: {self.ph.getTxRxResult(result)}")
-        blocks, errors = {}, {}
-        for k, i in enumerate(ids):
-            data, result, error = self._sdk_call(self.ph.readRx, self.port, i, length)
-            if result != self.sdk.COMM_SUCCESS or len(data) != length:
-                self.port.is_using = False
-                # Which motors are silent? The failing one and any after it that do not answer a ping.
-                silent = [j for j in ids[k:] if not self._answers(j)]
-                if silent:
-                    raise MotorNotResponding(silent, "sync read")
-                raise CommunicationError(f"sync read of {motor_label(i)}: {self.ph.getTxRxResult(result)}", [i])
-            blocks[i] = bytes(data)
-            errors[i] = error
+        blocks, errors, corrupt = {}, {}, 0
+        for _ in range(2 * len(ids) + 1):  # after the timeout each call returns at once: bounded anyway
+            if len(blocks) + corrupt >= len(ids):
+                break  # every motor asked has been heard from, well or not
+            pkt, result = self._sdk_call(self.ph.rxPacket, self.port, False)
+            if result == self.sdk.COMM_RX_TIMEOUT:
+                break
+            data = bytes(pkt[9:9 + length]) if result == self.sdk.COMM_SUCCESS else b""
+            if result != self.sdk.COMM_SUCCESS or pkt[4] not in ids or len(data) != length:
+                corrupt += 1
+                continue
+            blocks[pkt[4]], errors[pkt[4]] = data, pkt[8]
+        return blocks, errors, corrupt
+
+    def _classic_read(self, ids, address, length):
+        """Classic sync read; returns ({id: data}, {id: error}) or raises naming the silent motors. The
+        motors missing from the first transfer are asked once more (a packet lost to noise is not a
+        silent motor)."""
+        blocks, errors, corrupt = self._collect(ids, address, length)
+        missing = [i for i in ids if i not in blocks]
+        if missing:
+            more, more_errors, more_corrupt = self._collect(missing, address, length)
+            blocks.update(more)
+            errors.update(more_errors)
+            corrupt += more_corrupt
+            missing = [i for i in ids if i not in blocks]
+        if missing and corrupt:
+            raise CommunicationError(f"sync read: {corrupt} corrupt status packets; no good one from "
+                                     f"{motors_label(missing)}", missing)
+        if missing:
+            raise MotorNotResponding(missing, "sync read")
         return blocks, errors
+
+    def census(self, ids) -> list[int]:
+        """Which of ``ids`` answer now with a good status packet: one classic sync read of a byte (a
+        silent motor costs one timeout, however many there are)."""
+        ids = tuple(ids)
+        if not ids:
+            return []
+        with self.lock:
+            if not self.connected:
+                raise BusDisconnected(f"serial port {self.config.port} is not open")
+            blocks, _, _ = self._collect(ids, ct.HARDWARE_ERROR_STATUS.address, 1)
+        return [i for i in ids if i in blocks]
 
     def _answers(self, dxl_id: int, tries: int | None = None) -> bool:
         """Whether the motor answers a ping (``tries`` pings at most; default 1 + ``retries``)."""
@@ -500,24 +588,33 @@ class LeapHandClient:
         return self._answers(dxl_id, tries=1)
 
     def _group_read(self, ids, address, length):
-        if self.fast_read:
-            try:
-                got = self._fast_read(ids, address, length)
-            except CommunicationError as e:
-                log.debug("fast sync read: %s", e)
-                got = None
-            if got is not None:
-                self._fast_failures = 0
-                self.stats["fast_reads"] += 1
-                return got
-            self.stats["fast_read_failures"] += 1
-            self._fast_failures += 1
-        got = self._classic_read(ids, address, length)
+        """({id: data}, {id: error}) of ``ids`` by the fast sync read, else the classic one. No motor
+        asked, no transfer: a sync read of nobody would never receive, and so never free the port."""
+        if not ids:
+            return {}, {}
+        try:
+            if self.fast_read:
+                try:
+                    got = self._fast_read(ids, address, length)
+                except CommunicationError as e:
+                    log.debug("fast sync read: %s", e)
+                    got = None
+                if got is not None:
+                    self._fast_failures = 0
+                    self.stats["fast_reads"] += 1
+                    return got
+                self.stats["fast_read_failures"] += 1
+            got = self._classic_read(ids, address, length)
+        finally:
+            if self.port is not None:
+                self.port.is_using = False
         self.stats["classic_reads"] += 1
-        if self.fast_read and self._fast_failures >= FAST_READ_FAILURES_BEFORE_FALLBACK:
-            log.warning("fast sync read failed %d times while the classic sync read works: using the classic "
-                        "sync read from now on (motor firmware without fast sync read?)", self._fast_failures)
-            self.fast_read = False
+        if self.fast_read:
+            self._fast_failures += 1  # counted only when the classic read works where the fast one failed
+            if self._fast_failures >= FAST_READ_FAILURES_BEFORE_FALLBACK:
+                log.warning("fast sync read failed %d times while the classic sync read works: using the classic "
+                            "sync read from now on (motor firmware without fast sync read?)", self._fast_failures)
+                self.fast_read = False
         return got
 
     def read_state(self, ids=None) -> HandState:

@@ -14,9 +14,14 @@ Every instruction packet received is recorded (``record``) with its time, so tes
 sent: ``writes(address)`` lists every write that touched an address, whatever instruction carried it.
 
 Fault injection: ``silence(id)`` (the motor stops answering), ``corrupt_crc(n)`` (the next n status
-packets carry a wrong CRC), ``raise_hardware_error(id, bits)`` (e.g. overload), ``disconnect()`` (the
-USB adapter is gone: the serial port raises on every call and cannot be reopened until ``reconnect()``),
-``fast_sync_read_supported = False`` (old firmware: no answer to 0x8A).
+packets carry a wrong CRC; ``seconds=`` every packet for that long), ``raise_hardware_error(id, bits)``
+(e.g. overload), ``power_off()``/``power_on()`` (the hand's power lead pulled and plugged back: the motors
+go quiet, then boot with RAM defaults and torque off), ``factory_reset(id)`` (a spare motor: every field
+but ID and Baud Rate at its factory value), ``disconnect()`` (the USB adapter is gone: the serial port
+raises on every call and cannot be reopened until ``reconnect()``), ``fast_sync_read_supported = False``
+(old firmware: no answer to 0x8A). For heat: ``obstruct(id, ticks)`` (an object in the grasp: the finger
+presses on it with its whole current cap) and ``heat_time_scale`` (thermal time runs this much faster than
+the wall clock; see ``sim_thermal``).
 
 Named buses live in a registry, so that every ``serial.Serial("sim:NAME")`` (dynamixel-sdk constructs it
 twice when the baud changes) reaches the same motors.
@@ -70,7 +75,7 @@ class RecordedWrite:
 class SimBus:
     def __init__(self, ids=DEFAULT_IDS, baud_rate: int = 4_000_000, wire_timing: bool = True,
                  positions=None, model: int | None = None, return_delay_us: int = 500,
-                 clock=time.monotonic, record_limit: int = 200_000):
+                 clock=time.monotonic, record_limit: int = 200_000, heat_time_scale: float = 1.0):
         self.clock = clock
         self.wire_timing = wire_timing
         kwargs = {} if model is None else {"model": model}
@@ -86,7 +91,21 @@ class SimBus:
         self.connected = True
         self.fast_sync_read_supported = True
         self._crc_faults = 0
+        self._crc_until: float | None = None
         self._crc_fault_ids: set[int] | None = None
+        self.heat_time_scale = heat_time_scale
+
+    @property
+    def heat_time_scale(self) -> float:
+        return self._heat_time_scale
+
+    @heat_time_scale.setter
+    def heat_time_scale(self, scale: float) -> None:
+        with self.lock:
+            self._heat_time_scale = float(scale)
+            for m in self.motors.values():
+                m.update()
+                m.thermal.time_scale = float(scale)
 
     # --- faults -------------------------------------------------------------------------------------------
 
@@ -94,11 +113,40 @@ class SimBus:
         with self.lock:
             self.motors[dxl_id].silent = silent
 
-    def corrupt_crc(self, count: int = 1, ids=None) -> None:
-        """Corrupt the CRC of the next ``count`` status packets (from ``ids`` only, if given)."""
+    def corrupt_crc(self, count: int = 1, ids=None, seconds: float | None = None) -> None:
+        """Corrupt the CRC of the next ``count`` status packets (from ``ids`` only, if given), or of every
+        status packet for the next ``seconds``."""
         with self.lock:
-            self._crc_faults = count
+            self._crc_faults = 0 if seconds is not None else count
+            self._crc_until = None if seconds is None else self.clock() + seconds
             self._crc_fault_ids = None if ids is None else set(ids)
+
+    def power_off(self, ids=None) -> None:
+        """The motors (all by default) lose power: they go quiet and limp."""
+        with self.lock:
+            for i in (self.motors if ids is None else ids):
+                self.motors[i].power_off()
+
+    def power_on(self, ids=None) -> None:
+        """Power back: each motor boots with its RAM at defaults (torque off) and its EEPROM kept."""
+        with self.lock:
+            for i in (self.motors if ids is None else ids):
+                self.motors[i].power_on()
+
+    def factory_reset(self, dxl_id: int) -> None:
+        with self.lock:
+            self.motors[dxl_id].factory_reset()
+
+    def obstruct(self, dxl_id: int, ticks: float | None) -> None:
+        with self.lock:
+            self.motors[dxl_id].obstruct(ticks)
+
+    def temperatures(self) -> list[float]:
+        """Every motor's temperature (degC, unrounded), brought up to now."""
+        with self.lock:
+            for m in self.motors.values():
+                m.update()
+            return [m.thermal.temperature_c for m in self.motors.values()]
 
     def raise_hardware_error(self, dxl_id: int, bits: int) -> None:
         with self.lock:
@@ -177,7 +225,7 @@ class SimBus:
 
     def _listening(self, dxl_id: int, baud: int) -> SimMotor | None:
         m = self.motors.get(dxl_id)
-        if m is None or m.silent or m.baud_rate != baud:
+        if m is None or not m.listening or m.baud_rate != baud:
             return None
         return m
 
@@ -187,8 +235,10 @@ class SimBus:
         return Reply(at + m.return_delay_s, bt, pkt)
 
     def _maybe_corrupt(self, dxl_id: int, pkt: bytes) -> bytes:
-        if self._crc_faults and (self._crc_fault_ids is None or dxl_id in self._crc_fault_ids):
-            self._crc_faults -= 1
+        timed = self._crc_until is not None and self.clock() < self._crc_until
+        if (self._crc_faults or timed) and (self._crc_fault_ids is None or dxl_id in self._crc_fault_ids):
+            if not timed:
+                self._crc_faults -= 1
             pkt = pkt[:-1] + bytes(((pkt[-1] ^ 0x5A) & 0xFF,))
         return pkt
 

@@ -17,7 +17,14 @@ What is modelled (facts in ../shared/reference/leap.md, section 2):
   register reads 255 and goal writes give a data range error until 0 is written to it;
 * dynamics, in modes 3/4/5 with torque on: the position approaches Goal Position with a time constant
   set by the P gain, at a speed capped by the current cap (Goal Current in mode 5, Current Limit
-  otherwise): zero current, no motion. Present Current is the share of the cap the motion needs.
+  otherwise): zero current, no motion. Present Current is the share of the cap the motion needs; a finger
+  stopped by an object (``obstruct``) presses with the whole cap;
+* heat (``sim_thermal``): the current warms the motor, Present Temperature(146) reads it, and at its
+  Temperature Limit(31) the motor raises the overheating bit and, as that bit is in Shutdown(63) by
+  default, turns its torque off;
+* power (``power_off``/``power_on``): an unpowered motor hears nothing and cannot move; power back is a
+  boot (RAM to defaults: torque off, gains and Goal Current reset); ``factory_reset`` puts every field but
+  ID and Baud Rate back to the factory value, as a spare motor out of the box or Dynamixel Wizard's reset.
 
 Time comes from ``clock`` (monotonic seconds); the motor advances lazily whenever it is addressed.
 """
@@ -27,6 +34,7 @@ import math
 import time
 
 from . import control_table as ct
+from .sim_thermal import ThermalModel
 from .protocol import ERR_ACCESS, ERR_ALERT, ERR_DATA_LENGTH, ERR_DATA_LIMIT, ERR_DATA_RANGE, ERR_NONE
 
 TICKS_PER_REV = 4096
@@ -67,8 +75,11 @@ class SimMotor:
         self.last_instruction_time = self.boot_time
         self.watchdog_tripped = False
         self.registered: tuple[int, bytes] | None = None
-        # Fault injection: a silent motor neither hears nor answers anything.
+        # Fault injection: a silent motor neither hears nor answers anything; nor does an unpowered one.
         self.silent = False
+        self.powered = True
+        self.obstacle: tuple[float, int] | None = None  # (ticks, side): the finger cannot pass it
+        self.thermal = ThermalModel()
 
     # --- raw memory ---------------------------------------------------------------------------------------
 
@@ -122,9 +133,41 @@ class SimMotor:
     def raise_hardware_error(self, bits: int) -> None:
         """Set Hardware Error Status bits (e.g. HW_OVERLOAD); a shutdown bit clears Torque Enable."""
         self.update()
+        self._set_error(bits)
+
+    def _set_error(self, bits: int) -> None:
         self._put(ct.HARDWARE_ERROR_STATUS, self.hardware_error | bits)
         if bits & self._get(ct.SHUTDOWN):
             self._put(ct.TORQUE_ENABLE, 0)
+
+    @property
+    def listening(self) -> bool:
+        return self.powered and not self.silent
+
+    def obstruct(self, ticks: float | None) -> None:
+        """An object at ``ticks`` (None: taken away): the finger cannot move past it from where it is now."""
+        self.update()
+        self.obstacle = None if ticks is None else (float(ticks), 1 if ticks >= self.q else -1)
+
+    def power_off(self, now: float | None = None) -> None:
+        self.update(now)
+        self.powered = False
+        self.v = self.current = 0.0
+
+    def power_on(self, now: float | None = None) -> None:
+        """Power back: the motor boots (RAM to defaults, torque off), EEPROM kept."""
+        now = self.clock() if now is None else now
+        self.update(now)
+        self.powered = True
+        self.reboot(now)
+
+    def factory_reset(self) -> None:
+        """Every field but ID and Baud Rate to its factory value (Protocol 2.0 factory reset option 0x02)."""
+        self.update()
+        for f in ct.FIELDS:
+            if f.name not in ("id", "baud_rate"):
+                self._put(f, self._defaults[f.name])
+        self._put(ct.GOAL_POSITION, int(round(self.q)))
 
     # --- instructions -------------------------------------------------------------------------------------
 
@@ -206,7 +249,7 @@ class SimMotor:
         now = self.clock() if now is None else now
         self.update(now)
         for f in ct.FIELDS:
-            if not f.eeprom:
+            if not f.eeprom and not f.name.startswith("present_"):
                 self._put(f, self._defaults[f.name])
         self._put(ct.GOAL_CURRENT, self._get(ct.CURRENT_LIMIT))
         self._put(ct.GOAL_POSITION, int(round(self.q)))
@@ -234,6 +277,7 @@ class SimMotor:
         if dt <= 0.0:
             return
         self.t = now
+        self._heat(dt)
         wd = self._get(ct.BUS_WATCHDOG)
         if (wd and not self.watchdog_tripped and self.torque_enabled
                 and now - self.last_instruction_time > wd * 0.020):
@@ -241,7 +285,7 @@ class SimMotor:
             self._put(ct.GOAL_POSITION, int(round(self.q)))
             self._put(ct.BUS_WATCHDOG, 0xFF)
         mode = self._get(ct.OPERATING_MODE)
-        if not self.torque_enabled or mode not in (ct.MODE_POSITION, ct.MODE_EXTENDED_POSITION,
+        if not self.powered or not self.torque_enabled or mode not in (ct.MODE_POSITION, ct.MODE_EXTENDED_POSITION,
                                                    ct.MODE_CURRENT_BASED_POSITION):
             self.v = 0.0
             self.current = 0.0
@@ -258,12 +302,23 @@ class SimMotor:
             step = (target - self.q) * (1.0 - math.exp(-h / tau))
             lim = vmax * h
             step = max(-lim, min(lim, step))
+            before = self.q
             self.q += step
+            if self.obstacle is not None:
+                at, side = self.obstacle
+                self.q = min(self.q, max(at, before)) if side > 0 else max(self.q, min(at, before))
+                step = self.q - before
             dt -= h
         self.v = step / h if h > 0 else 0.0
         demand = abs(target - self.q) / tau
         share = 1.0 if vmax <= 0 else min(1.0, demand / vmax)
         self.current = math.copysign(cap * share, target - self.q) if share > 1e-9 else 0.0
+
+    def _heat(self, dt: float) -> None:
+        """The current of the interval just ended warms the motor; at the Temperature Limit it overheats."""
+        t = self.thermal.step(dt, abs(self.current) if self.powered else 0.0)
+        if t >= self._get(ct.BY_NAME["temperature_limit"]) and not self.hardware_error & ct.HW_OVERHEATING:
+            self._set_error(ct.HW_OVERHEATING)
 
     def _refresh_present(self) -> None:
         now = self.t if self.t is not None else self.clock()
@@ -272,6 +327,7 @@ class SimMotor:
         units = rad_s / (VELOCITY_UNIT_RPM * 2.0 * math.pi / 60.0)
         self._put(ct.PRESENT_VELOCITY, int(round(units)))
         self._put(ct.PRESENT_CURRENT, int(round(self.current)))
+        self._put(ct.BY_NAME["present_temperature"], int(round(self.thermal.temperature_c)))
         pwm_limit = self._get(ct.BY_NAME["pwm_limit"])
         cap = max(self.current_cap(), 1.0)
         self._put(ct.BY_NAME["present_pwm"], int(round(pwm_limit * max(-1.0, min(1.0, self.current / cap)))))

@@ -14,7 +14,14 @@ Nothing here knows ROS: ``leap_driver`` turns messages into ``validate_trajector
   desired positions (through the client's clamp and speed limit), reads the motors, reports the state,
   checks path/goal tolerances, polls hardware errors, and handles faults: a silent motor, a disconnect
   or a hardware error stops the trajectory, holds every motor at its last commanded position, reports
-  the motors by name, and (silent motor, disconnect) retries until the bus answers again.
+  the motors by name, and (silent motors, a whole bus gone quiet, persistent corrupt packets, a
+  disconnect) retries until the bus answers again: the port is reopened, the motors that lost their
+  settings (power cut) are configured again holding where they are, and streaming resumes;
+* its log is for a person: one line per change of state (streaming -> fault -> retrying -> streaming)
+  naming the motors, a summary while retrying at most every ``summary_period_s``, and transient errors
+  summed up the same way (``repeat_log``), never a line per control cycle;
+* heat: Present Temperature read at a low rate (``thermal``), a warning and then a lower current cap
+  for a motor near its Temperature Limit.
 """
 from __future__ import annotations
 
@@ -28,6 +35,8 @@ import numpy as np
 from ..hand import JOINT_NAMES, LOWER, NUM_JOINTS, UPPER, conversions, joint_names
 from .errors import (BusDisconnected, BusError, CommunicationError, HardwareFault, MotorNotResponding,
                      motor_label, motors_label)
+from .repeat_log import RepeatLog
+from .thermal import DERATE, RESTORE, WARN, ThermalConfig, ThermalGuard
 
 log = logging.getLogger("dcubed_ros.bus.streamer")
 
@@ -184,15 +193,23 @@ class Execution:
 @dataclass
 class ControllerStatus:
     level: str = "ok"   # ok, warn, error
-    state: str = "starting"  # starting, running, fault, disconnected, stopped
+    state: str = "starting"  # starting, streaming, fault, retrying, stopped
     message: str = ""
     fault_motors: tuple = ()
+    since: float = field(default=0.0, compare=False)  # clock time the fault began (fault, retrying)
+    tries: int = field(default=0, compare=False)      # recovery attempts so far in this fault
+
+
+def motors_text(ids) -> str:
+    """The motors by name, in order ('all 16 motors' for the whole hand)."""
+    return motors_label(sorted(ids))
 
 
 class HandController:
-    def __init__(self, client, rate_hz: float = 100.0, error_poll_hz: float = 5.0, reconnect_period_s: float = 1.0,
+    def __init__(self, client, rate_hz: float = 100.0, error_poll_hz: float = 5.0, reconnect_period_s: float = 0.5,
                  default_goal_tolerance: float = 0.05, default_goal_time_tolerance: float = 1.0,
-                 on_state=None, on_status=None, on_done=None, clock=time.monotonic, period_log: int = 0):
+                 on_state=None, on_status=None, on_done=None, clock=time.monotonic, period_log: int = 0,
+                 summary_period_s: float = 5.0, thermal: ThermalConfig | None = None):
         self.client = client
         self.period = 1.0 / float(rate_hz)
         self.error_poll_period = 1.0 / error_poll_hz if error_poll_hz > 0 else None
@@ -209,12 +226,21 @@ class HandController:
         self.active: Execution | None = None
         self.target: np.ndarray | None = None
         self.status = ControllerStatus()
-        self.silent: set[int] = set()
+        self.lost: dict[int, str] = {}     # motors that give no (good) answer -> why
         self.faulted: dict[int, int] = {}  # hardware error bits per motor
-        self.disconnected = False
+        self.disconnected = ""             # why the serial port is gone ("" while it is there)
+        self.summary_period = float(summary_period_s)
+        self._repeats = RepeatLog(log, summary_period_s)
+        self._fault_since: float | None = None
+        self._tries = 0
         self._next_retry = 0.0
+        self._next_summary = 0.0
         self._next_poll = 0.0
         self._comm_errors = 0
+        self.thermal = ThermalGuard(thermal if thermal is not None else ThermalConfig())
+        tp = self.thermal.config.poll_hz
+        self.temperature_period = 1.0 / tp if tp > 0 else None
+        self._next_temperature = 0.0
         self.last_state = None
         self.ticks = 0
         self.tick_times: list[float] | None = [] if period_log else None
@@ -230,7 +256,7 @@ class HandController:
             self.client.config.speed_limit_max_dt = 2.0 * self.period
             if self.client.commanded is not None:
                 self.target = self.client.commanded.copy()
-            self._set_status("ok", "running", "streaming")
+            self._set_status("ok", "streaming", "streaming")
         self._thread = threading.Thread(target=self._run, name="leap_hand_control", daemon=True)
         self._thread.start()
 
@@ -304,8 +330,13 @@ class HandController:
                 self.client.reboot(ids)
                 self.faulted.clear()
                 self._hold_here()
+                log.info("rebooted %s: holding where they are", motors_text(ids))
                 self._update_status()
             return ids
+
+    @property
+    def silent(self) -> set[int]:
+        return set(self.lost)
 
     def _preempt(self, message: str) -> None:
         if self.active is not None:
@@ -326,18 +357,21 @@ class HandController:
     # --- status -------------------------------------------------------------------------------------------
 
     def _fault_text(self) -> str:
-        if self.disconnected:
-            return f"bus disconnected ({self.client.config.port}); retrying"
         parts = []
-        if self.silent:
-            parts.append("no answer from " + motors_label(sorted(self.silent)))
+        if self.disconnected:
+            parts.append(f"bus disconnected ({self.disconnected})")
+        reasons: dict[str, list[int]] = {}
+        for i, why in self.lost.items():
+            reasons.setdefault(why, []).append(i)
+        for why, ids in reasons.items():
+            parts.append(f"{why} from {motors_text(ids)}")
         if self.faulted:
             parts.append(str(HardwareFault(self.faulted)))
         return "; ".join(parts)
 
     def _set_status(self, level: str, state: str, message: str) -> None:
-        motors = tuple(sorted(self.silent | set(self.faulted)))
-        new = ControllerStatus(level, state, message, motors)
+        motors = tuple(sorted(set(self.lost) | set(self.faulted)))
+        new = ControllerStatus(level, state, message, motors, self._fault_since or 0.0, self._tries)
         changed = new != self.status
         self.status = new
         if changed:
@@ -348,23 +382,126 @@ class HandController:
 
     def _update_status(self) -> None:
         fault = self._fault_text()
-        if self.disconnected:
-            self._set_status("error", "disconnected", fault)
-        elif fault:
-            self._set_status("error", "fault", fault)
+        if not fault:
+            self._fault_since = None
+            self._set_status("ok", "streaming", "streaming")
+        elif (self.disconnected or self.lost) and self._tries > 0:
+            self._set_status("error", "retrying", fault)
         else:
-            self._set_status("ok", "running", "streaming")
+            self._set_status("error", "fault", fault)
 
-    def _fault(self, code_message: str, log_it: bool = True) -> None:
-        """A fault: stop the trajectory (HARDWARE_FAULT), hold the last command, report."""
+    def _fault(self, now: float, what: str) -> None:
+        """A new fault: stop the trajectory (HARDWARE_FAULT), hold the last command, say so in one line."""
         self._hold_here()
-        if log_it:
-            log.error("%s", code_message)
+        if self._fault_since is None:
+            self._fault_since = now
+            self._tries = 0
+            self._next_summary = now + self.summary_period
+        exe, self.active = self.active, None
+        log.error("hand bus fault: %s%s; holding the goal positions", what, "; trajectory stopped" if exe else "")
+        self._update_status()  # before the trajectory's end is told: whoever waits on it sees the fault
+        if exe is not None:
+            exe.finish(HARDWARE_FAULT, what)
+            self._done(exe)
+
+    def _lose(self, now: float, ids, why: str, what: str) -> None:
+        for i in ids:
+            self.lost[i] = why
+        self._next_retry = now + self.reconnect_period
+        self._fault(now, what)
+
+    # --- recovery -----------------------------------------------------------------------------------------
+
+    def _retry(self, now: float) -> None:
+        """One attempt to get the lost part of the bus back (at most every ``reconnect_period``)."""
+        self._next_retry = now + self.reconnect_period
+        self._tries += 1
+        reopened = False
+        try:
+            if self.disconnected:
+                self.client.open()
+                self.disconnected, reopened = "", True
+                for i in self.client.ids:
+                    self.lost.setdefault(i, "no answer")
+            back = self.client.census(sorted(self.lost))
+            configured, errors = self.client.recover(back) if back else ([], {})
+        except BusDisconnected as e:
+            self.disconnected = str(e)
+            self._still_retrying(now)
+            return
+        except BusError as e:
+            self._repeats.note("recover", logging.WARNING, f"hand bus: recovery attempt failed: {e}", now)
+            self._still_retrying(now)
+            return
+        for i in back:
+            self.lost.pop(i, None)
+            self.faulted.pop(i, None)  # a motor that booted again has no hardware error left
+        self.faulted.update(errors)
+        if back or reopened:
+            self._back(now, back, configured)
+        else:
+            self._still_retrying(now)
+
+    def _back(self, now: float, back, configured) -> None:
+        self._hold_here()
+        how = []
+        if configured:
+            how.append(f"configured again (they had lost their settings): {motors_text(configured)}")
+        kept = [i for i in back if i not in configured]
+        if kept:
+            how.append(f"kept their settings: {motors_text(kept)}")
+        rest = self._fault_text()
+        if rest:
+            log.warning("hand bus: %s answer again%s; still %s", motors_text(back) if back else "the port is back",
+                        "; " + "; ".join(how) if how else "", rest)
+        else:
+            took = now - (self._fault_since if self._fault_since is not None else now)
+            log.info("hand bus streaming again, %.1f s after the fault (%d tries)%s", took, self._tries,
+                     ": " + "; ".join(how) if how else "")
+            self._tries = 0
         self._update_status()
-        if self.active is not None:
-            self.active.finish(HARDWARE_FAULT, code_message)
-            self._done(self.active)
-            self.active = None
+
+    def _still_retrying(self, now: float) -> None:
+        first = self.status.state != "retrying"
+        self._update_status()
+        if first:
+            log.warning("hand bus retrying every %.1f s: %s", self.reconnect_period, self._fault_text())
+            self._next_summary = now + self.summary_period
+        elif now >= self._next_summary:
+            self._next_summary = now + self.summary_period
+            log.warning("hand bus still retrying, %.0f s after the fault (%d tries): %s",
+                        now - (self._fault_since or now), self._tries, self._fault_text())
+
+    # --- heat ---------------------------------------------------------------------------------------------
+
+    def _watch_heat(self, temperatures: dict[int, int]) -> None:
+        cfg = self.thermal.config
+        for ev in self.thermal.update(temperatures, self.client.temperature_limits):
+            name = motor_label(ev.motor)
+            if ev.kind == WARN:
+                log.warning("%s is at %d degC, %d degC below its Temperature Limit of %d degC (it shuts itself "
+                            "down there)", name, ev.temperature, ev.limit - ev.temperature, ev.limit)
+            elif ev.kind == DERATE:
+                full = self.client.config.current_limit_ma
+                lower = min(int(cfg.derate_current_ma), full)
+                self.client.set_current_cap([ev.motor], lower)
+                log.warning("%s is at %d degC (limit %d degC): current cap lowered from %d to %d mA until it "
+                            "cools below %.0f degC", name, ev.temperature, ev.limit, full, lower,
+                            ev.threshold - cfg.hysteresis_c)
+            elif ev.kind == RESTORE:
+                self.client.set_current_cap([ev.motor], None)
+                log.info("%s cooled to %d degC: current cap back to %d mA", name, ev.temperature,
+                         self.client.config.current_limit_ma)
+
+    def _polls(self, now: float, ids) -> None:
+        """Hardware Error Status at ``error_poll_hz``, Present Temperature at the thermal rate; never both
+        in one cycle, so a cycle costs one extra transfer at most."""
+        if self.error_poll_period and now >= self._next_poll:
+            self._next_poll = now + self.error_poll_period
+            self.client.check_hardware(ids)
+        elif self.temperature_period and now >= self._next_temperature:
+            self._next_temperature = now + self.temperature_period
+            self._watch_heat(self.client.read_temperatures(ids))
 
     # --- the loop -----------------------------------------------------------------------------------------
 
@@ -382,8 +519,9 @@ class HandController:
                     del self.tick_times[:len(self.tick_times) - self._period_log]
             try:
                 self.tick(now)
-            except Exception:  # noqa: BLE001 (keep streaming; report)
-                log.exception("control loop")
+            except Exception as e:  # noqa: BLE001 (keep streaming; report, once per summary period)
+                self._repeats.note("loop", logging.ERROR, f"control loop: {e!r}", now)
+                log.debug("control loop", exc_info=True)
             next_t += self.period
             if next_t < self.clock() - self.period:
                 next_t = self.clock()  # overran by more than a period: do not try to catch up
@@ -392,30 +530,28 @@ class HandController:
         """One control cycle (the loop calls it at the control rate; tests may call it directly)."""
         with self._mx:
             self.ticks += 1
+            self._repeats.flush(now)
+            if (self.disconnected or self.lost) and now >= self._next_retry:
+                self._retry(now)
             if self.disconnected:
-                self._try_reconnect(now)
                 return
-            if self.silent and now >= self._next_retry:
-                self._retry_silent(now)
+            ids = tuple(i for i in self.client.ids if i not in self.lost)
+            if not ids:
+                return  # the whole bus is quiet: nothing to write to or read until it answers again
             desired, exe = self._desired(now)
-            ids = tuple(i for i in self.client.ids if i not in self.silent)
             try:
                 if desired is not None and self._changed(desired):
                     self.client.write_positions(desired)
                 state = self.client.read_state(ids)
-                if self.error_poll_period and now >= self._next_poll:
-                    self._next_poll = now + self.error_poll_period
-                    self.client.check_hardware(ids)
+                self._polls(now, ids)
                 self._comm_errors = 0
             except BusDisconnected as e:
-                self.disconnected = True
+                self.disconnected = str(e)
                 self._next_retry = now + self.reconnect_period
-                self._fault(f"bus disconnected: {e}")
+                self._fault(now, f"bus disconnected: {e}")
                 return
             except MotorNotResponding as e:
-                self.silent |= set(e.motor_ids)
-                self._next_retry = now + self.reconnect_period
-                self._fault(f"stopped: {e}; holding the other motors")
+                self._lose(now, e.motor_ids, "no answer", str(e))
                 return
             except HardwareFault as e:
                 new = {i: b for i, b in e.bits.items() if self.faulted.get(i) != b}
@@ -423,14 +559,15 @@ class HandController:
                 if getattr(e, "state", None) is not None:
                     self._publish(e.state)
                 if new or self.active is not None:
-                    self._fault(f"stopped: {e}; holding the other motors")
+                    self._fault(now, str(e))
                 return
             except CommunicationError as e:
                 self._comm_errors += 1
                 if self._comm_errors >= MAX_CONSECUTIVE_COMM_ERRORS:
-                    self._fault(f"stopped: {e} ({self._comm_errors} times running)")
+                    self._lose(now, e.motor_ids or ids, "no good status packet",
+                               f"{e} ({self._comm_errors} cycles running)")
                 else:
-                    log.warning("bus: %s (skipping this cycle)", e)
+                    self._repeats.note("comm", logging.WARNING, f"hand bus: {e} (cycle skipped)", now)
                 return
             self._publish(state)
             if exe is not None:
@@ -498,36 +635,6 @@ class HandController:
         if self.active is exe:
             self.active = None
         self._done(exe)
-
-    def _try_reconnect(self, now: float) -> None:
-        if now < self._next_retry:
-            return
-        self._next_retry = now + self.reconnect_period
-        try:
-            self.client.reconnect()
-        except BusError as e:
-            log.warning("reconnect failed: %s", e)
-            return
-        log.warning("bus %s reconnected; holding position", self.client.config.port)
-        self.disconnected = False
-        self.silent.clear()
-        self._hold_here()
-        self._update_status()
-
-    def _retry_silent(self, now: float) -> None:
-        self._next_retry = now + self.reconnect_period
-        back = [i for i in sorted(self.silent) if self.client.answers(i)]
-        if not back:
-            return
-        log.warning("answering again: %s; configuring and holding", motors_label(back))
-        try:
-            self.client.configure(back)
-        except BusError as e:
-            log.warning("re-configuring %s: %s", motors_label(back), e)
-            return
-        self.silent -= set(back)
-        self._hold_here()
-        self._update_status()
 
 
 def period_errors(tick_times, period: float) -> np.ndarray:

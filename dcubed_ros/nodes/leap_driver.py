@@ -16,7 +16,9 @@ DESCRIPTION = (
 )
 NUMERIC = ("baudrate", "control_rate_hz", "kp", "ki", "kd", "side_gain_scale", "current_limit_ma",
            "max_joint_speed_rad_s", "goal_tolerance_rad", "goal_time_tolerance_s", "stale_stamp_tolerance_s",
-           "return_delay_us", "latency_timer_ms", "bus_watchdog_ms", "error_poll_hz", "reconnect_period_s")
+           "return_delay_us", "latency_timer_ms", "bus_watchdog_ms", "error_poll_hz", "reconnect_period_s",
+           "log_summary_period_s", "temperature_poll_hz", "temperature_warn_margin_c", "temperature_derate_margin_c",
+           "temperature_derate_current_ma", "temperature_hysteresis_c")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,6 +72,7 @@ def make_node(overrides=None, context=None):
     from dcubed_ros.bus import streamer
     from dcubed_ros.bus.errors import BusError
     from dcubed_ros.bus.leap_client import HandConfig, LeapHandClient
+    from dcubed_ros.bus.thermal import ThermalConfig
     from dcubed_ros.hand import JOINT_NAMES, NUM_JOINTS, joint_names
 
     Result = ExecuteTrajectory.Result
@@ -104,6 +107,12 @@ def make_node(overrides=None, context=None):
                 reconnect_period_s=float(p["reconnect_period_s"]),
                 default_goal_tolerance=float(p["goal_tolerance_rad"]),
                 default_goal_time_tolerance=float(p["goal_time_tolerance_s"]),
+                summary_period_s=float(p["log_summary_period_s"]),
+                thermal=ThermalConfig(poll_hz=float(p["temperature_poll_hz"]),
+                                      warn_margin_c=float(p["temperature_warn_margin_c"]),
+                                      derate_margin_c=float(p["temperature_derate_margin_c"]),
+                                      derate_current_ma=int(p["temperature_derate_current_ma"]),
+                                      hysteresis_c=float(p["temperature_hysteresis_c"])),
                 on_state=self._on_state, on_status=self._on_status, on_done=self._on_done)
 
             group = ReentrantCallbackGroup()
@@ -232,11 +241,7 @@ def make_node(overrides=None, context=None):
             self.joint_pub.publish(msg)
 
         def _on_status(self, status):
-            log = self.get_logger()
-            if status.level == "error":
-                log.error(f"hand bus: {status.message}")
-            elif status.state == "running":
-                log.info(f"hand bus: {status.message}")
+            # The controller has logged the change in one line; diagnostics tell it at once too.
             self._publish_diagnostics()
 
         def _on_done(self, exe):
@@ -246,19 +251,42 @@ def make_node(overrides=None, context=None):
                     f"topic trajectory {text}")
 
         def _publish_diagnostics(self):
+            import time as _time
+
             status = self.controller.status
             d = DiagnosticStatus(level=LEVELS.get(status.level, DiagnosticStatus.ERROR), name="leap_hand: bus",
                                  message=status.message, hardware_id=str(self.p["port"]))
+            since = f"{_time.monotonic() - status.since:.1f}" if status.state in ("fault", "retrying") else ""
             d.values = [KeyValue(key="state", value=status.state),
                         KeyValue(key="fault_motors", value=" ".join(
                             f"{i}:{JOINT_NAMES[i]}" for i in status.fault_motors)),
+                        KeyValue(key="fault_age_s", value=since),
+                        KeyValue(key="recovery_tries", value=str(status.tries)),
                         KeyValue(key="fast_sync_read", value=str(self.client.fast_read))]
-            arr = DiagnosticArray(status=[d])
+            arr = DiagnosticArray(status=[d, self._temperature_status()])
             arr.header.stamp = self.get_clock().now().to_msg()
             try:
                 self.diag_pub.publish(arr)
             except Exception:  # noqa: BLE001 (context going down)
                 pass
+
+        def _temperature_status(self):
+            guard = self.controller.thermal
+            temps, limits = dict(guard.temperatures), self.client.temperature_limits
+            if temps:
+                hot = max(temps, key=temps.get)
+                message = (f"hottest {JOINT_NAMES[hot]} (motor {hot}) {temps[hot]} degC, limit "
+                           f"{limits.get(hot, '?')} degC")
+                if guard.derated:
+                    message += "; current cap lowered on motors " + ", ".join(map(str, sorted(guard.derated)))
+            else:
+                message = "no reading yet"
+            d = DiagnosticStatus(level=LEVELS[guard.level()], name="leap_hand: temperature", message=message,
+                                 hardware_id=str(self.p["port"]))
+            d.values = [KeyValue(key=f"{i}:{JOINT_NAMES[i]}", value=f"{t} degC (limit {limits.get(i, '?')})"
+                                 + (" derated" if i in guard.derated else ""))
+                        for i, t in sorted(temps.items())]
+            return d
 
         # --- services ---------------------------------------------------------------------------------
 
