@@ -17,3 +17,7 @@ planner:
     action_name: /dcubed/plan              # dcubed_msgs/action/Plan
     render_video: true         # write rollout.mp4 of the plan beside its goal
     linger_s: 2.0              # with --exit-after-plan: keep the latched trajectory up this long after publishing
+    # `dcubed demo` waits this long for the trajectory, from its start: deadline_base_s (start-up, on a loaded
+    # 2-core machine) + deadline_per_rollout_s x the rollouts the plan may spend (quick dcubed: 300 + 15 x 89 s)
+    deadline_base_s: 300.0
+    deadline_per_rollout_s: 15.0

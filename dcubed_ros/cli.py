@@ -114,16 +114,41 @@ def cmd_sheet(args) -> int:
 
 def cmd_demo(args) -> int:
     """The main job: planner (D-Cubed), leap_driver on the simulated bus and recorder as real ROS 2 nodes;
-    the plan is executed on the simulated hand and everything lands in one run folder."""
+    the plan is executed on the simulated hand and everything lands in one run folder. It fails fast and
+    says why: a bad request exits 2 before any node starts; a node that exits, a plan that fails or is later
+    than its deadline, an execution that ends with an error code, or Ctrl-C stops the other nodes cleanly,
+    writes summary.json with the failure and exits 1 (130 on Ctrl-C)."""
     from .demo import run_demo
+    from .optim.planning import InvalidRequest
 
-    summary = run_demo(args.task, args.goal, args.profile, args.budget, args.samples, args.out,
-                       "" if args.arch == "auto" else args.arch)
+    for name in ("plan_timeout", "path_tolerance"):
+        if getattr(args, name) < 0:
+            print(f"dcubed demo: error: --{name.replace('_', '-')} must be 0 or more", file=sys.stderr)
+            return 2
+    try:
+        summary = run_demo(args.task, args.goal, args.profile, args.budget, args.samples, args.out,
+                           "" if args.arch == "auto" else args.arch, timeout_s=args.plan_timeout, method=args.method,
+                           path_tolerance=args.path_tolerance)
+    except InvalidRequest as e:
+        print(f"dcubed demo: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # before any node started
+        print("dcubed demo: interrupted", file=sys.stderr)
+        return 130
+    failure = summary.get("failure")
+    if failure:
+        print(f"FAILED ({failure['stage']}): {failure['message']}", file=sys.stderr)
+        if failure["detail"]:
+            print("  " + failure["detail"].rstrip().replace("\n", "\n  "), file=sys.stderr)
+        if failure["log"]:
+            print(f"  log: {failure['log']}", file=sys.stderr)
+        print(f"  summary: {summary['run_dir']}/summary.json; recorded: {', '.join(summary['mcap']) or 'nothing'}",
+              file=sys.stderr)
+        return failure["exit_code"]
     plan = summary.get("plan", {})
-    ok = summary.get("execution", {}).get("error_code") == 0
-    print(f"{'done' if ok else 'FAILED'}: normalised improvement {plan.get('normalised_improvement', float('nan')):.3f}, "
+    print(f"done: normalised improvement {plan.get('normalised_improvement', float('nan')):.3f}, "
           f"video {plan.get('files', {}).get('video')}, log {', '.join(summary['mcap']) or 'none'}")
-    return 0 if ok else 1
+    return 0
 
 
 def cmd_replay(args) -> int:
@@ -249,10 +274,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="the main job: plan, execute on the simulated hand, record",
                        description=cmd_demo.__doc__)
-    p.add_argument("--task", default="folding")
+    p.add_argument("--task", default="folding", help="task name (default: folding)")
     p.add_argument("--goal", type=int, default=0, help="goal index (default: 0)")
+    p.add_argument("--method", default="dcubed", help="dcubed (default), an ablation, a baseline or hold_still")
     p.add_argument("--budget", type=int, default=0, help="simulator rollouts; 0 = the profile's default")
     p.add_argument("--samples", type=int, default=0, help="D-Cubed candidates per step; 0 = the profile's default")
+    p.add_argument("--plan-timeout", type=float, default=0.0, metavar="S",
+                   help="fail when no trajectory has come S seconds after the start (default 0: a deadline derived "
+                        "from the budget, deadline_base_s + deadline_per_rollout_s x rollouts of config/planner.yaml; "
+                        "quick dcubed: 300 + 15 x 89 s)")
+    p.add_argument("--path-tolerance", type=float, default=0.0, metavar="RAD",
+                   help="fail the execution when a joint is further than RAD from the plan (default 0: no limit)")
     p.add_argument("--out", default="runs", help="parent folder of the run folder (default: runs)")
     _add_common(p)
     p.set_defaults(func=cmd_demo)

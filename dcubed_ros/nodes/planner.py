@@ -56,7 +56,7 @@ def make_node(overrides=None):
     from dcubed_msgs.action import Plan as PlanAction
     from dcubed_msgs.msg import OptimisationProgress
     from dcubed_ros.optim.plan_process import plan_in_subprocess
-    from dcubed_ros.optim.planning import PlanRequest
+    from dcubed_ros.optim.planning import InvalidRequest, PlanRequest, check_request
 
     class Job:
         """One optimisation for the worker: its request, how to report, and how to cancel it."""
@@ -65,7 +65,7 @@ def make_node(overrides=None):
             self.request, self.on_progress = request, on_progress
             self.cancel = threading.Event()
             self.done = threading.Event()
-            self.plan, self.error, self.message = None, None, None
+            self.plan, self.error, self.message, self.trajectory = None, None, None, None
 
     class Planner(Node):
         def __init__(self):
@@ -85,7 +85,7 @@ def make_node(overrides=None):
             self.worker = threading.Thread(target=self._work, name="planner-worker", daemon=True)
             self.worker.start()
             self.action = ActionServer(self, PlanAction, self.p["action_name"], execute_callback=self._execute,
-                                       goal_callback=lambda g: GoalResponse.ACCEPT,
+                                       goal_callback=self._on_goal,
                                        cancel_callback=self._on_cancel, callback_group=ReentrantCallbackGroup())
             if self.p["plan_on_start"]:
                 self.jobs.put(Job(self._request_from(None)))
@@ -119,7 +119,7 @@ def make_node(overrides=None):
                     job.done.set()
 
         def _run(self, job):
-            req, t0 = job.request, time.perf_counter()
+            req, t0 = check_request(job.request), time.perf_counter()  # a bad start-up request fails here
             self.get_logger().info(f"planning {req.task} goal {req.goal_index} with {req.method}")
 
             def progress(rec):
@@ -159,6 +159,16 @@ def make_node(overrides=None):
             return msg
 
         # ------------------------------------------------------------------ the Plan action
+        def _on_goal(self, goal):
+            """Reject a goal that cannot run (check_request) before it is queued. rclpy's goal response
+            carries no text, so the reason goes to the log (and /rosout), worded as `dcubed demo` words it."""
+            try:
+                check_request(self._request_from(goal))
+            except InvalidRequest as e:
+                self.get_logger().error(f"Plan goal rejected: {e}")
+                return GoalResponse.REJECT
+            return GoalResponse.ACCEPT
+
         def _on_cancel(self, goal_handle):
             return CancelResponse.ACCEPT
 
@@ -170,8 +180,8 @@ def make_node(overrides=None):
                 if goal_handle.is_cancel_requested:
                     job.cancel.set()
             result = PlanAction.Result()
-            if job.error:
-                result.success, result.message = False, job.error
+            if job.error or job.plan is None:
+                result.success, result.message = False, job.error or "the planner stopped before the plan ended"
                 goal_handle.abort()
                 return result
             result.trajectory = job.trajectory

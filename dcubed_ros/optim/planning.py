@@ -12,6 +12,8 @@ and the driver leaves out.
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -59,6 +61,44 @@ class Plan:
     cancelled: bool = False
     elapsed_s: float = 0.0
     final_particles: np.ndarray | None = None
+
+
+class InvalidRequest(ValueError):
+    """A plan request that cannot run (unknown task, goal, method or profile; a negative budget or sample count).
+    Its message is what the user reads, from `dcubed demo` and from the planner's Plan action alike."""
+
+
+def check_request(req: PlanRequest) -> PlanRequest:
+    """Raise InvalidRequest unless `req` names a task, goal, method and profile that exist and a budget and
+    sample count of 0 (the profile's default) or more. Cheap (no simulator), so callers check before they
+    start processes: a typo is reported at once instead of by a plan process minutes later."""
+    from ..sim import goals
+
+    try:
+        get_task(req.task)
+        optimiser_settings(req.method, req.profile)
+        n = len(goals.load(req.task, req.profile)["goals"])
+    except (ValueError, FileNotFoundError) as e:
+        raise InvalidRequest(str(e)) from None
+    if not 0 <= int(req.goal_index) < n:
+        raise InvalidRequest(f"task {req.task!r} has goals 0..{n - 1}, not {req.goal_index}")
+    for name in ("budget", "samples"):
+        if int(getattr(req, name) or 0) < 0:
+            raise InvalidRequest(f"{name} must be 0 (the profile's default) or more, not {getattr(req, name)}")
+    return req
+
+
+def rollout_budget(req: PlanRequest) -> int:
+    """The simulator rollouts `req` may spend: its budget, or its method's default in its profile."""
+    if req.budget:
+        return int(req.budget)
+    if req.method in DCUBED_VARIANTS:
+        from .dcubed import DCubedConfig
+
+        cfg = DCubedConfig(**optimiser_settings(req.method, req.profile))
+        cfg.samples = int(req.samples or cfg.samples)
+        return cfg.budget()
+    return int(baseline_config(req).budget)
 
 
 def optimiser_settings(method: str, profile: str) -> dict:
@@ -147,7 +187,7 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
     from .dcubed import DCubed, DCubedConfig
     from .problem import DifferentiableProblem
 
-    settings = optimiser_settings(req.method, req.profile)
+    settings = optimiser_settings(check_request(req).method, req.profile)
     if req.method in DCUBED_VARIANTS:  # its config's defaults, the profile's settings, then the request's
         cfg = DCubedConfig(**settings)
         cfg.seed = req.seed
@@ -190,18 +230,24 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
 
 
 def save_plan(plan: Plan, out_dir, step_duration_s: float = 0.05, render: bool = True) -> dict:
-    """Write the plan's files into out_dir; returns {name: path}."""
+    """Write the plan's files into out_dir; returns {name: path}.
+
+    They are written into `<out_dir>.partial` first and moved into out_dir when all are there (summary.json
+    last), so a process killed while saving leaves a `.partial` folder, never a run folder that looks complete.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {"actions": out / "actions.npy", "trajectory": out / "trajectory.json", "curve": out / "curve.png",
-             "summary": out / "summary.json"}
-    np.save(paths["actions"], plan.actions.astype(np.float32))
-    with open(paths["trajectory"], "w") as f:
+    tmp = out.with_name(out.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    names = {"actions": "actions.npy", "trajectory": "trajectory.json", "curve": "curve.png",
+             "summary": "summary.json"}
+    np.save(tmp / names["actions"], plan.actions.astype(np.float32))
+    with open(tmp / names["trajectory"], "w") as f:
         json.dump({"joint_names": plan.joint_names, "step_duration_s": step_duration_s,
                    "time_from_start_s": [i * step_duration_s for i in range(len(plan.positions))],
                    "positions": np.round(plan.positions, 6).tolist()}, f)
@@ -215,16 +261,23 @@ def save_plan(plan: Plan, out_dir, step_duration_s: float = 0.05, render: bool =
                  f"improvement {plan.improvement:.3f}")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(paths["curve"], dpi=110)
+    fig.savefig(tmp / names["curve"], dpi=110)
     plt.close(fig)
     if render:
-        paths["video"] = render_plan(plan, out / "rollout.mp4")
+        names["video"] = Path(render_plan(plan, tmp / "rollout.mp4")).name
+    paths = {k: out / v for k, v in names.items()}
     summary = {"request": asdict(plan.request), "cost": plan.cost, "d0": plan.d0,
                "final_distance": plan.final_distance, "normalised_improvement": plan.improvement,
                "evaluations": plan.evaluations, "cancelled": plan.cancelled, "elapsed_s": plan.elapsed_s,
                "history": plan.history, "files": {k: str(v) for k, v in paths.items()}}
-    with open(paths["summary"], "w") as f:
+    with open(tmp / names["summary"], "w") as f:
         json.dump(summary, f, indent=1)
+    if not out.exists():
+        os.replace(tmp, out)  # one atomic rename
+    else:  # a folder already there: move file by file, the summary last
+        for name in sorted(names.values(), key=lambda n: n == names["summary"]):
+            os.replace(tmp / name, out / name)
+        shutil.rmtree(tmp, ignore_errors=True)
     return paths
 
 
