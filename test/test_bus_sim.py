@@ -270,3 +270,78 @@ def test_pty_server_command_prints_its_pty(tolerant_timeouts):
     finally:
         proc.terminate()
         assert proc.wait(timeout=10) == 0
+
+
+def test_timed_crc_corruption(port, ph, bus):
+    bus.corrupt_crc(seconds=0.2)
+    assert all(ph.read1ByteTxRx(port, i, ct.OPERATING_MODE.address)[1] == sdk.COMM_RX_CORRUPT for i in range(16))
+    time.sleep(0.25)
+    assert ph.read1ByteTxRx(port, 0, ct.OPERATING_MODE.address)[1] == sdk.COMM_SUCCESS
+
+
+def test_power_cut_boots_with_ram_defaults_and_factory_reset_keeps_id_and_baud(port, ph, bus):
+    assert ph.write1ByteTxRx(port, 4, ct.OPERATING_MODE.address, 5)[1] == 0
+    assert ph.write2ByteTxRx(port, 4, ct.POSITION_P_GAIN.address, 700)[1] == 0
+    assert ph.write1ByteTxRx(port, 4, ct.TORQUE_ENABLE.address, 1)[1] == 0
+    bus.power_off([4])
+    assert ph.ping(port, 4)[1] == sdk.COMM_RX_TIMEOUT
+    bus.power_on([4])
+    assert ph.read1ByteTxRx(port, 4, ct.TORQUE_ENABLE.address)[0] == 0        # RAM: default
+    assert ph.read2ByteTxRx(port, 4, ct.POSITION_P_GAIN.address)[0] == 1100   # RAM: default
+    assert ph.read1ByteTxRx(port, 4, ct.OPERATING_MODE.address)[0] == 5       # EEPROM: kept
+    bus.factory_reset(4)
+    assert ph.read1ByteTxRx(port, 4, ct.OPERATING_MODE.address)[0] == ct.MODE_POSITION
+    assert ph.read1ByteTxRx(port, 4, ct.RETURN_DELAY_TIME.address)[0] == 250
+    assert ph.ping(port, 4)[1] == sdk.COMM_SUCCESS  # same ID, same baud
+
+
+def test_heat_overheating_shutdown_and_cooling(port, ph, bus):
+    """Current heats a motor to its steady state (ambient + 280 degC/A^2), at the Temperature Limit it raises
+    the overheating bit and goes limp, and it cools with the torque off."""
+    from dcubed_ros.bus import sim_thermal
+
+    m = bus.motors[2]
+    assert m.thermal.steady_state(350) == pytest.approx(25 + 280 * 0.35 ** 2)
+    assert ph.write1ByteTxRx(port, 2, ct.OPERATING_MODE.address, 5)[1] == 0
+    assert ph.write1ByteTxRx(port, 2, ct.TORQUE_ENABLE.address, 1)[1] == 0
+    bus.obstruct(2, 2100)  # an object: the finger stops there, pressing with its whole cap
+    assert ph.write4ByteTxRx(port, 2, ct.GOAL_POSITION.address, 2600)[1] == 0
+    time.sleep(0.05)
+    m.update()
+    assert m.q == pytest.approx(2100) and abs(m.current) == pytest.approx(2352, rel=1e-3)
+    bus.heat_time_scale = 1000.0  # 2.352 A: steady state far above 70 degC, reached in ms of wall time
+    deadline = time.monotonic() + 2.0
+    while not m.hardware_error & ct.HW_OVERHEATING and time.monotonic() < deadline:
+        time.sleep(0.005)
+        m.update()
+    value, result, error = ph.read1ByteTxRx(port, 2, ct.HARDWARE_ERROR_STATUS.address)
+    assert (value, error) == (ct.HW_OVERHEATING, p.ERR_ALERT)
+    assert ph.read1ByteTxRx(port, 2, ct.TORQUE_ENABLE.address)[0] == 0
+    assert ph.read1ByteTxRx(port, 2, ct.PRESENT_TEMPERATURE.address)[0] >= 70
+    hot = m.thermal.temperature_c
+    time.sleep(0.05)
+    assert bus.temperatures()[2] < hot  # cooling: no current with the torque off
+    assert bus.temperatures()[3] == pytest.approx(sim_thermal.AMBIENT_C)  # an idle motor stays at ambient
+
+
+def test_pty_server_unplug_and_replug_behind_a_link(tmp_path, ph, tolerant_timeouts):
+    import os
+
+    from dcubed_ros.bus.pty_server import PtyServer
+
+    link = str(tmp_path / "leap_hand")
+    with PtyServer(link=link) as server:
+        port = sdk.PortHandler(link)
+        assert port.openPort() and port.setBaudRate(4_000_000)
+        assert ping_over_pty(ph, port, 3)[1] == sdk.COMM_SUCCESS
+        server.unplug()
+        assert not os.path.exists(link)
+        port.is_using = False
+        with pytest.raises(Exception):
+            ph.ping(port, 3)
+        server.replug()
+        assert os.path.islink(link) and os.path.exists(os.path.realpath(link))
+        port = sdk.PortHandler(link)
+        assert port.openPort() and port.setBaudRate(4_000_000)
+        assert ping_over_pty(ph, port, 3)[1] == sdk.COMM_SUCCESS
+        port.closePort()

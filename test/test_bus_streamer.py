@@ -270,3 +270,62 @@ def test_speed_limit_holds_after_a_pause(rig):
     goals = [w.value() for w in rig.bus.writes(ct.GOAL_POSITION.address) if w.motor_id == 1]
     steps = np.abs(np.diff([conversions.sim_to_ticks(np.zeros(16))[1]] + goals)) * conversions.RAD_PER_TICK
     assert steps.max() <= 3.0 * 0.02 + conversions.RAD_PER_TICK
+
+
+def test_whole_bus_power_cut_recovers_in_a_few_lines(rig, caplog):
+    """Issue 23 in process: every motor quiet, then booting with torque off. The trajectory stops, the
+    port never stays 'in use', the motors are configured again where they are, streaming resumes, and
+    the log has one line per change of state."""
+    import logging
+    import time
+
+    plan = validate_trajectory(NAMES, [1.0], [q_of(0.8)])
+    exe = rig.execute(plan)
+    assert wait_for(lambda: exe.progress > 0.2)
+    with caplog.at_level(logging.INFO, logger="dcubed_ros.bus"):
+        rig.bus.power_off()
+        assert exe.wait(5.0) and exe.code == streamer.HARDWARE_FAULT and "all 16 motors" in exe.message
+        time.sleep(1.0)
+        assert not rig.client.port.is_using and rig.status.state == "retrying"
+        rig.bus.power_on()
+        assert rig.bus.values("torque_enable") == [0] * 16
+        assert wait_for(lambda: rig.status.state == "streaming", 2.0)
+    assert rig.bus.values("torque_enable") == [1] * 16 and rig.bus.values("goal_current") == [350] * 16
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 3, lines  # fault, retrying, streaming again
+    assert "configured again" in lines[-1]
+    exe = rig.execute(validate_trajectory(NAMES, [0.3], [q_of(0.2)]))
+    assert exe.wait(5.0) and exe.code == streamer.SUCCESSFUL
+
+
+def test_a_derated_grasp_stays_below_the_temperature_limit(bus, caplog):
+    """A grasp pressing with 550 mA would reach ~110 degC; derated to 250 mA near the limit (~42 degC
+    steady state) the motor never shuts down: it cycles between the derating and restoring thresholds."""
+    import logging
+    import time
+
+    from dcubed_ros.bus.thermal import ThermalConfig
+
+    client = LeapHandClient(HandConfig(port=bus.port_name, latency_timer_ms=1, current_limit_ma=550))
+    client.start()
+    ctl = streamer.HandController(client, rate_hz=100.0, thermal=ThermalConfig(poll_hz=20.0, derate_current_ma=250))
+    ctl.start()
+    try:
+        bus.obstruct(3, conversions.sim_to_ticks(q_of(0.3))[3])
+        q = np.zeros(16)
+        q[3] = 1.0
+        ctl.command(q)
+        assert wait_for(lambda: abs(bus.motors[3].current) > 549)
+        with caplog.at_level(logging.INFO, logger="dcubed_ros.bus"):
+            bus.heat_time_scale = 100.0  # 100 s of heat per wall second
+            peak, deadline = 0.0, time.monotonic() + 4.0
+            while time.monotonic() < deadline:
+                peak = max(peak, bus.temperatures()[3])
+                time.sleep(0.01)
+        assert bus.motors[3].thermal.elapsed_s > 300.0
+        assert 64.0 < peak < 70.0 and bus.value(3, "hardware_error_status") == 0
+        assert bus.value(3, "torque_enable") == 1
+        text = "\n".join(r.getMessage() for r in caplog.records)
+        assert "current cap lowered from 550 to 250 mA" in text and "current cap back to 550 mA" in text
+    finally:
+        ctl.stop()

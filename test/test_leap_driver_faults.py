@@ -162,3 +162,14 @@ def test_a_motor_comes_back_with_factory_settings(driver):
     assert driver.bus.value(5, "position_p_gain") == 600
     # The other 15 kept streaming while motor 5 was away.
     assert any(len(s.name) == 15 and "middle_mcp_forward" not in s.name for s in driver.states[n_states:])
+
+
+def test_shutdown_after_the_faults_holds_position(driver):
+    import signal
+
+    assert driver.spin_until(lambda: (bus_status(driver) or ("",))[0] == "streaming", 10.0)
+    driver.proc.send_signal(signal.SIGINT)
+    assert driver.proc.wait(timeout=15) == 0, driver.output()
+    assert driver.bus.values("torque_enable") == [1] * 16
+    out = driver.output()
+    assert "holding position" in out and "Port is in use" not in out and "shutdown:" not in out

@@ -136,6 +136,8 @@ class LeapHandClient:
             return out
         except (OSError, termios.error, self._serial_exception()) as e:
             self.connected = False
+            if isinstance(e, termios.error) and len(e.args) == 2:  # tcflush on a vanished tty: (5, 'Input/...')
+                e = OSError(*e.args)
             raise BusDisconnected(f"serial port {self.config.port}: {e}") from e
         except Exception as e:  # noqa: BLE001 (an SDK parsing slip on a garbled packet)
             raise CommunicationError(f"dynamixel-sdk {getattr(fn, '__name__', 'call')}: {e!r}") from e
@@ -545,11 +547,13 @@ class LeapHandClient:
 
     def _classic_read(self, ids, address, length):
         """Classic sync read; returns ({id: data}, {id: error}) or raises naming the silent motors. The
-        motors missing from the first transfer are asked once more (a packet lost to noise is not a
-        silent motor)."""
+        motors missing from the first transfer are asked again, ``retries`` times at most (a packet lost
+        to noise, or a host descheduled past the timeout, is not a silent motor)."""
         blocks, errors, corrupt = self._collect(ids, address, length)
         missing = [i for i in ids if i not in blocks]
-        if missing:
+        for _ in range(self.config.retries):
+            if not missing:
+                break
             more, more_errors, more_corrupt = self._collect(missing, address, length)
             blocks.update(more)
             errors.update(more_errors)

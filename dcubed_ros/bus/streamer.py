@@ -200,6 +200,10 @@ class ControllerStatus:
     tries: int = field(default=0, compare=False)      # recovery attempts so far in this fault
 
 
+def tries_text(n: int) -> str:
+    return f"{n} {'try' if n == 1 else 'tries'}"
+
+
 def motors_text(ids) -> str:
     """The motors by name, in order ('all 16 motors' for the whole hand)."""
     return motors_label(sorted(ids))
@@ -456,7 +460,7 @@ class HandController:
                         "; " + "; ".join(how) if how else "", rest)
         else:
             took = now - (self._fault_since if self._fault_since is not None else now)
-            log.info("hand bus streaming again, %.1f s after the fault (%d tries)%s", took, self._tries,
+            log.info("hand bus streaming again, %.1f s after the fault (%s)%s", took, tries_text(self._tries),
                      ": " + "; ".join(how) if how else "")
             self._tries = 0
         self._update_status()
@@ -469,8 +473,8 @@ class HandController:
             self._next_summary = now + self.summary_period
         elif now >= self._next_summary:
             self._next_summary = now + self.summary_period
-            log.warning("hand bus still retrying, %.0f s after the fault (%d tries): %s",
-                        now - (self._fault_since or now), self._tries, self._fault_text())
+            log.warning("hand bus still retrying, %.0f s after the fault (%s): %s",
+                        now - (self._fault_since or now), tries_text(self._tries), self._fault_text())
 
     # --- heat ---------------------------------------------------------------------------------------------
 
@@ -499,7 +503,11 @@ class HandController:
         if self.error_poll_period and now >= self._next_poll:
             self._next_poll = now + self.error_poll_period
             self.client.check_hardware(ids)
-        elif self.temperature_period and now >= self._next_temperature:
+        else:
+            self._poll_heat(now, ids)
+
+    def _poll_heat(self, now: float, ids) -> None:
+        if self.temperature_period and now >= self._next_temperature:
             self._next_temperature = now + self.temperature_period
             self._watch_heat(self.client.read_temperatures(ids))
 
@@ -559,7 +567,11 @@ class HandController:
                 if getattr(e, "state", None) is not None:
                     self._publish(e.state)
                 if new or self.active is not None:
-                    self._fault(now, str(e))
+                    self._fault(now, str(HardwareFault(new or e.bits)))
+                try:
+                    self._poll_heat(now, ids)  # a motor shut down for heat: watch it cool
+                except BusError as heat_error:
+                    self._repeats.note("heat", logging.WARNING, f"hand bus: temperature read: {heat_error}", now)
                 return
             except CommunicationError as e:
                 self._comm_errors += 1
