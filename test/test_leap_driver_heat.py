@@ -9,7 +9,6 @@ The grasp: an object stops the index, middle and ring MCP joints at 0.3 rad whil
 Derated to 450 mA (steady state ~82 degC) it still overheats, later. The temperatures over time are
 printed (``-s``) for the issue's note.
 """
-import time
 
 import numpy as np
 import pytest

@@ -451,7 +451,7 @@ class HandController:
         how = []
         if configured:
             how.append(f"configured again (they had lost their settings): {motors_text(configured)}")
-        kept = [i for i in back if i not in configured]
+        kept = [i for i in back if i not in configured and i not in self.faulted]
         if kept:
             how.append(f"kept their settings: {motors_text(kept)}")
         rest = self._fault_text()
@@ -459,7 +459,7 @@ class HandController:
             log.warning("hand bus: %s answer again%s; still %s", motors_text(back) if back else "the port is back",
                         "; " + "; ".join(how) if how else "", rest)
         else:
-            took = now - (self._fault_since if self._fault_since is not None else now)
+            took = self.clock() - (self._fault_since if self._fault_since is not None else now)
             log.info("hand bus streaming again, %.1f s after the fault (%s)%s", took, tries_text(self._tries),
                      ": " + "; ".join(how) if how else "")
             self._tries = 0
