@@ -279,21 +279,23 @@ def test_whole_bus_power_cut_recovers_in_a_few_lines(rig, caplog):
     import logging
     import time
 
+    rig.summary_period = 0.5  # a fault that lasts is summed up this often (5 s in the driver)
     plan = validate_trajectory(NAMES, [1.0], [q_of(0.8)])
     exe = rig.execute(plan)
     assert wait_for(lambda: exe.progress > 0.2)
     with caplog.at_level(logging.INFO, logger="dcubed_ros.bus"):
         rig.bus.power_off()
         assert exe.wait(5.0) and exe.code == streamer.HARDWARE_FAULT and "all 16 motors" in exe.message
-        time.sleep(1.0)
+        time.sleep(1.2)
         assert not rig.client.port.is_using and rig.status.state == "retrying"
         rig.bus.power_on()
         assert rig.bus.values("torque_enable") == [0] * 16
         assert wait_for(lambda: rig.status.state == "streaming", 2.0)
     assert rig.bus.values("torque_enable") == [1] * 16 and rig.bus.values("goal_current") == [350] * 16
     lines = [r.getMessage() for r in caplog.records]
-    assert len(lines) == 3, lines  # fault, retrying, streaming again
-    assert "configured again" in lines[-1]
+    assert "fault" in lines[0] and "retrying every" in lines[1] and "configured again" in lines[-1], lines
+    summaries = lines[2:-1]  # 'still retrying' at most every 0.5 s of the ~1.2 s outage, nothing else
+    assert 1 <= len(summaries) <= 3 and all("still retrying" in ln for ln in summaries), lines
     exe = rig.execute(validate_trajectory(NAMES, [0.3], [q_of(0.2)]))
     assert exe.wait(5.0) and exe.code == streamer.SUCCESSFUL
 
