@@ -26,8 +26,8 @@ common:
 quick:
   optim:
     dcubed:
-      samples: 8               # B candidates per reverse step
-      reverse_steps: 10        # strided schedule over the LDM's 200 steps: 10 x (8 + 1) = 90 rollouts
+      samples: 8               # B candidates per evaluation
+      eval_steps: 10           # K of the LDM's 200 reverse steps roll out and select: 10 x (8 + 1) - 1 = 89 rollouts
     # baselines get D-Cubed's budget (rollouts); each spends it in whole batches of `samples`
     mppi:
       samples: 30              # the paper's MPPI: 30 samples, a 15-step window receding over the 150 steps
@@ -50,10 +50,10 @@ quick:
       budget: 90
     dcubed_raw:                # ablation: the same sampler over a diffusion model of raw actions (no skills)
       samples: 8
-      reverse_steps: 10
+      eval_steps: 10
     dcubed_grad:               # ablation: D-Cubed plus gradient guidance of the sample centre (second half)
       samples: 8
-      reverse_steps: 10
+      eval_steps: 10
       guidance_scale: 1.0e-4
       guide_fraction: 0.5
     ldm_guidance:              # the skill LDM with classifier guidance through the differentiable simulator
@@ -78,7 +78,7 @@ paper:
   optim:
     dcubed:
       samples: 16
-      reverse_steps: 50        # 50 x 17 = 850 rollouts (the full 200 steps: reverse_steps: 200)
+      eval_steps: 50           # 50 x 17 - 1 = 849 rollouts (the paper's every step: eval_steps: 200)
     mppi:
       samples: 30
       horizon: 15
@@ -100,10 +100,10 @@ paper:
       budget: 850
     dcubed_raw:                # ablation: the same sampler over a diffusion model of raw actions (no skills)
       samples: 16
-      reverse_steps: 50
+      eval_steps: 50
     dcubed_grad:               # ablation: D-Cubed plus gradient guidance of the sample centre (second half)
       samples: 16
-      reverse_steps: 50
+      eval_steps: 50
       guidance_scale: 1.0e-4
       guide_fraction: 0.5
     ldm_guidance:              # the skill LDM with classifier guidance through the differentiable simulator

@@ -194,7 +194,7 @@ def default_budget(profile: str) -> int:
     from .optim.planning import optimiser_settings
 
     cfg = DCubedConfig(**optimiser_settings("dcubed", profile))
-    return cfg.rollouts(cfg.reverse_steps)
+    return cfg.budget()
 
 
 def cmd_eval(args) -> int:

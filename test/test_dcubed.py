@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from dcubed_ros.optim.dcubed import DCubed, DCubedConfig, strided_schedule
+from dcubed_ros.optim.dcubed import DCubed, DCubedConfig, evaluation_steps, strided_schedule
 from dcubed_ros.optim.problem import Problem
 from dcubed_ros.skills.pretrained import load_skills
 
@@ -32,34 +32,45 @@ def test_strided_schedule_matches_the_full_posterior_when_not_strided():
     taus, coefs = strided_schedule(ldm.alphas_cumprod, 4)
     assert taus[0] == ldm.n_steps - 1 and taus[-1] == 0 and len(taus) == 4
     assert coefs[-1][2] == pytest.approx(0.0, abs=1e-9)  # the last step is deterministic
+    # one step visits the top step and jumps to clean latents (it used to score pure noise as clean latents)
+    taus, coefs = strided_schedule(ldm.alphas_cumprod, 1)
+    assert taus == [ldm.n_steps - 1] and coefs[0][0] == pytest.approx(1.0) and coefs[0][1:] == pytest.approx((0, 0))
+
+
+def test_evaluation_steps_spread_from_the_top_to_zero():
+    assert evaluation_steps(200, 3) == [199, 100, 0] and evaluation_steps(200, 1) == [0]
+    assert evaluation_steps(200, 4, first=60) == [60, 40, 20, 0]
+    assert evaluation_steps(200, 200) == list(range(199, -1, -1))  # the paper: every step
+    with pytest.raises(ValueError, match="outside"):
+        evaluation_steps(200, 3, first=200)
 
 
 def test_dcubed_returns_the_best_trajectory_it_evaluated(setup):
     skills, prob, mean_prob = setup
     seen = []
-    res = DCubed(skills, prob, mean_prob, DCubedConfig(samples=2, reverse_steps=2, seed=1)).run(progress=seen.append)
+    res = DCubed(skills, prob, mean_prob, DCubedConfig(samples=2, eval_steps=2, seed=1)).run(progress=seen.append)
     assert res.actions.shape == (150, 16) and np.abs(res.actions).max() <= 1.0  # flip: fixed base, 16 joints
-    assert res.evaluations == 2 * (2 + 1) == seen[-1].evaluations
+    assert res.evaluations == 2 * (2 + 1) - 1 == seen[-1].evaluations  # no mean rolled out at step 0
     best = [r.best_cost for r in seen]
     assert all(b1 <= b0 for b0, b1 in zip(best, best[1:])) and res.cost == best[-1]
     # the returned actions reproduce their recorded cost (the CPU simulator is deterministic) and no step's
     # candidates or mean did better
     assert mean_prob.evaluate(res.actions[None])[0] == pytest.approx(res.cost, rel=1e-6)
-    assert res.cost <= min(min(r.batch_best, r.current_cost) for r in seen)
+    assert res.cost <= min(np.nanmin([r.batch_best, r.current_cost]) for r in seen)
 
 
 def test_paper_return_value_is_the_best_mean(setup):
     skills, prob, mean_prob = setup
     seen = []
-    cfg = DCubedConfig(samples=2, reverse_steps=2, seed=1, return_best_evaluated=False)
+    cfg = DCubedConfig(samples=2, eval_steps=2, seed=1, return_best_evaluated=False)
     res = DCubed(skills, prob, mean_prob, cfg).run(progress=seen.append)
-    assert res.cost == min(r.current_cost for r in seen)  # C_best: the predicted means' costs only
+    assert res.cost == np.nanmin([r.current_cost for r in seen])  # C_best: the predicted means' costs only
     assert mean_prob.evaluate(res.actions[None])[0] == pytest.approx(res.cost, rel=1e-6)
 
 
 def test_cancel_stops_after_the_current_step(setup):
     skills, prob, mean_prob = setup
-    res = DCubed(skills, prob, mean_prob, DCubedConfig(samples=2, reverse_steps=5)).run(should_stop=lambda: True)
+    res = DCubed(skills, prob, mean_prob, DCubedConfig(samples=2, eval_steps=5)).run(should_stop=lambda: True)
     assert res.cancelled and len(res.history) == 1 and res.evaluations == 3
     assert np.all(np.isfinite(res.actions))
 
@@ -73,7 +84,7 @@ def test_wrong_batch_is_refused(setup):
 def test_dcubed_strictly_improves_on_its_initial_best(setup):
     skills, prob, mean_prob = setup
     seen = []
-    DCubed(skills, prob, mean_prob, DCubedConfig(samples=2, reverse_steps=3, seed=0)).run(progress=seen.append)
+    DCubed(skills, prob, mean_prob, DCubedConfig(samples=2, eval_steps=3, seed=0)).run(progress=seen.append)
     assert seen[-1].best_cost < seen[0].batch_best  # lower than the best of the initial samples
 
 
@@ -94,15 +105,67 @@ def test_one_sample_without_selection_is_plain_ancestral_sampling():
     """B = 1, mu_best always the latest mean, all 200 trained steps: the returned trajectory is the decoding
     of the LDM's own ancestral sample drawn with the same seed (noise for noise)."""
     skills = load_skills("quick")
-    cfg = DCubedConfig(samples=1, reverse_steps=skills.n_steps, seed=5, clip_x0=None, select=False,
+    cfg = DCubedConfig(samples=1, eval_steps=skills.n_steps, seed=5, clip_x0=None, select=False,
                        return_best_evaluated=False)
     res = DCubed(skills, CountingToy(1), CountingToy(1), cfg).run()
     z = skills.sample(1, torch.Generator().manual_seed(5))
     np.testing.assert_allclose(res.actions, skills.decode(z)[0].numpy(), atol=1e-5)
     # with selection the same run keeps a better mean and ends elsewhere
     selected = DCubed(skills, CountingToy(1), CountingToy(1), DCubedConfig(
-        samples=1, reverse_steps=skills.n_steps, seed=5, clip_x0=None, return_best_evaluated=False)).run()
+        samples=1, eval_steps=skills.n_steps, seed=5, clip_x0=None, return_best_evaluated=False)).run()
     assert np.abs(selected.actions - res.actions).max() > 1e-3
+
+
+@pytest.mark.parametrize("k", [3, 10])
+def test_without_selection_any_number_of_evaluations_is_the_whole_reverse_process(k):
+    """The sampler never jumps: B = 1 and no selection give the LDM's own 200-step ancestral sample for any K
+    (the strided schedule's K = 3 collapsed it to a latent RMS of 0.27 against 0.84)."""
+    skills = load_skills("quick")
+    cfg = DCubedConfig(samples=1, eval_steps=k, seed=5, clip_x0=None, select=False, return_best_evaluated=False)
+    res = DCubed(skills, CountingToy(1), CountingToy(1), cfg).run()
+    z = skills.sample(1, torch.Generator().manual_seed(5))
+    np.testing.assert_allclose(res.actions, skills.decode(z)[0].numpy(), atol=1e-5)
+    assert res.evaluations == cfg.budget() == k * 2 - 1
+
+
+class EqualCosts(CountingToy):
+    def evaluate(self, actions):
+        self.seen.append(np.array(actions))
+        return np.zeros(len(actions))
+
+
+def test_unselected_candidates_move_like_the_play_data(play):
+    """With every cost equal nothing is selected for, and the last batch of candidates should be LDM samples:
+    their mean |action| within 20% of the held-out play data's (at K = 3 the strided jump gave 0.019 against
+    the play data's 0.101)."""
+    skills = load_skills("quick")
+    toy = EqualCosts(16)
+    DCubed(skills, toy, EqualCosts(1), DCubedConfig(samples=16, eval_steps=3, seed=2)).run()
+    ours, theirs = np.abs(toy.seen[-1]).mean(), np.abs(play[2].actions).mean()
+    assert abs(ours - theirs) < 0.2 * theirs, (ours, theirs)
+
+
+def test_the_first_evaluation_can_be_clean_samples():
+    """start: samples rolls out B clean LDM samples first (the whole reverse process), then goes on from the
+    best one re-noised to restart_step; the budget is spent exactly."""
+    skills = load_skills("quick")
+    cfg = DCubedConfig(samples=3, eval_steps=3, seed=4, clip_x0=None, start="samples", restart_step=60)
+    toy, mean_toy = CountingToy(3), CountingToy(1)
+    res = DCubed(skills, toy, mean_toy, cfg).run()
+    z = skills.sample(3, torch.Generator().manual_seed(4))
+    np.testing.assert_allclose(toy.seen[0], skills.decode(z).numpy(), atol=1e-5)
+    assert [r.diffusion_step for r in res.history] == [0, 60, 0]
+    assert res.evaluations == cfg.budget() == 3 * 3 + 1 == sum(len(a) for a in toy.seen + mean_toy.seen)
+    assert res.cost <= min(np.abs(a).mean() for a in toy.seen[0])  # never worse than the best first sample
+    with pytest.raises(ValueError, match="start"):
+        DCubedConfig(start="later")
+
+
+def test_the_strided_sampler_stays_for_the_ablation():
+    skills = load_skills("quick")
+    cfg = DCubedConfig(samples=2, eval_steps=3, seed=1, schedule="strided")
+    res = DCubed(skills, CountingToy(2), CountingToy(1), cfg).run()
+    assert [r.diffusion_step for r in res.history] == [199, 100, 0] and res.evaluations == cfg.budget() == 9
 
 
 class ToyGradient(CountingToy):
@@ -115,13 +178,13 @@ class ToyGradient(CountingToy):
 
 def test_gradient_guided_ablation_charges_its_gradient_rollouts_and_moves_the_centre():
     skills = load_skills("quick")
-    cfg = DCubedConfig(samples=2, reverse_steps=4, seed=3, guidance_scale=50.0)
+    cfg = DCubedConfig(samples=2, eval_steps=4, seed=3, guidance_scale=50.0)
     assert [cfg.guided(k, 4) for k in (1, 2, 3, 4)] == [False, False, True, False]  # second half, not the last
-    assert cfg.rollouts(4) == 4 * 3 + 1 and cfg.steps_for_budget(13) == 4 and cfg.steps_for_budget(12) == 3
+    assert cfg.rollouts(4) == 4 * 3 - 1 + 1 and cfg.steps_for_budget(12) == 4 and cfg.steps_for_budget(11) == 3
     grad_problem = ToyGradient(1)
     res = DCubed(skills, CountingToy(2), CountingToy(1), cfg, grad_problem).run()
-    assert res.evaluations == 13 and len(grad_problem.seen) == 1
-    plain = DCubed(skills, CountingToy(2), CountingToy(1), DCubedConfig(samples=2, reverse_steps=4, seed=3)).run()
+    assert res.evaluations == 12 and len(grad_problem.seen) == 1
+    plain = DCubed(skills, CountingToy(2), CountingToy(1), DCubedConfig(samples=2, eval_steps=4, seed=3)).run()
     assert np.abs(res.actions - plain.actions).max() > 1e-4  # the last step started from a guided centre
     with pytest.raises(ValueError, match="differentiable problem"):
         DCubed(skills, CountingToy(2), CountingToy(1), cfg)

@@ -101,7 +101,7 @@ def test_dcubed_runs_over_raw_actions():
     prob, mean_prob = Problem("flip", 2, "quick", n_envs=2, arch="cpu"), Problem("flip", 2, "quick", 1, arch="cpu")
     try:
         seen = []
-        res = DCubed(raw, prob, mean_prob, DCubedConfig(samples=2, reverse_steps=2, seed=1)).run(progress=seen.append)
+        res = DCubed(raw, prob, mean_prob, DCubedConfig(samples=2, eval_steps=2, seed=1)).run(progress=seen.append)
         assert res.actions.shape == (150, 16) and np.abs(res.actions).max() <= 1.0  # flip: fixed base, 16 joints
         assert res.evaluations == 2 * (2 + 1) == seen[-1].evaluations
         assert np.isfinite(res.cost) and res.cost <= min(min(r.batch_best, r.current_cost) for r in seen)

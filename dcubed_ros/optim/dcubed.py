@@ -3,16 +3,34 @@
 Algorithm 1 of the paper, over normalised skill latents (one 15-latent trajectory per hand):
 
     z^b ~ N(0, I), b = 1..B;  C_best = inf
-    for each reverse step i (N .. 1, or a strided subsequence of it):
-        z_best  = the lowest-cost z^b (B rollouts, decoded by the VAE, one batched simulation)
-        mu_i    = mu_theta(z_best, i)                     the LDM's posterior mean
-        if cost(mu_i) < C_best: mu_best, C_best = mu_i, cost(mu_i)     (1 more rollout)
-        z^b ~ N(mu_best, sigma_{i-1}^2 I)
-    return decode(mu_best)
+    for each reverse step i = N-1 .. 0:
+        if i is an evaluation step:
+            z_best  = the lowest-cost z^b (B rollouts, decoded by the VAE, one batched simulation)
+            mu_i    = mu_theta(z_best, i)                 the LDM's posterior mean
+            if cost(mu_i) < C_best: mu_best, C_best = mu_i, cost(mu_i)     (1 more rollout)
+            z^b ~ N(mu_i, Sigma_i)                        (the paper: N(mu_best, Sigma_i); see below)
+        else:                                             the LDM's own one-step posteriors carry
+            z^b ~ N(mu_theta(z^b, i), Sigma_i)            the samples down
+    return the lowest-cost trajectory evaluated
 
-Every reverse step costs B + 1 rollouts. A strided schedule (K of the N trained steps, as in DDPM
-respacing: the posterior of jumping from step tau_k to tau_{k-1}) keeps the number of rollouts small; it
-is a parameter and is reported.
+The reverse process always runs through all N trained steps (DESIGN.md, "Sampler"); the budget decides at
+how many of them (K) candidates are rolled out and selected. With K = N and B + 1 rollouts per step this is
+the paper's Algorithm 1 but for the centre. The deviations, each measured and each switchable but the first:
+
+* the next samples follow this step's best candidate, N(mu_i, Sigma_i). The paper's N(mu_best, Sigma_i)
+  falls back, when mu_i is worse, to the mean of an earlier evaluation: with every step evaluated that is the
+  step before, but with K of 200 it is a latent of a much noisier step put at step i - 1 with far too little
+  noise, and the LDM collapses it (decoded mean |a| 0.008 against 0.097 for its own samples at K = 3).
+* the last evaluation, at step 0, rolls out the B candidates' clean latents mu_theta(z^b, 0) (the reverse
+  process's output), so the best of them is its own mean: it costs B, not B + 1.
+* `start: samples` -- the first evaluation is of B clean LDM samples (the whole reverse process without
+  selection); the best is re-noised to `restart_step` and the K - 1 other evaluations spread from there to 0.
+  At high noise a selection carries almost nothing over (the posterior's weight on z_best at i = 199 is
+  2e-4), so the paper's first evaluations, of nearly pure noise, buy little at a CPU's budget.
+
+`schedule: strided` keeps the old sampler for the ablation: K Gaussian jumps between K of the N steps (DDPM
+respacing), which at small K collapses the LDM's samples towards the mean (latent RMS 0.27 at K = 3 against
+0.84 for all 200 steps).
 """
 from __future__ import annotations
 
@@ -24,49 +42,72 @@ import torch
 
 from .latents import latents_to_actions, latents_to_actions_torch
 
+SCHEDULES = ("full", "strided")
+STARTS = ("noise", "samples")
+
 
 @dataclass
 class DCubedConfig:
-    samples: int = 8  # B: candidates per reverse step
-    reverse_steps: int = 10  # K <= N: strided schedule (N = all trained steps)
+    samples: int = 8  # B: candidates per evaluation
+    eval_steps: int = 10  # K: reverse steps at which the B candidates are rolled out and selected
+    schedule: str = "full"  # full: all N steps, K evaluated; strided: K jumps (the old sampler, for the ablation)
+    start: str = "noise"  # noise: evaluations spread from N-1 to 0 (the paper); samples: see the module doc
+    restart_step: int = 100  # start: samples -- the diffusion step the best first sample is re-noised to
     clip_x0: float | None = 3.0  # clamp predicted clean latents (normalised units)
     seed: int = 0
     # Algorithm 1 returns decode(mu_best); a candidate sample evaluated on the way can be better (its cost is
     # known, it is a rolled-out trajectory), so by default the lowest-cost trajectory evaluated is returned.
     # False = exactly the paper's return value.
     return_best_evaluated: bool = True
-    # The ablation "with extra gradient guidance" (dcubed_grad): in the last `guide_fraction` of the reverse
-    # steps the centre of the next samples is mu_best - guidance_scale * d cost / d mu_best, through the
-    # decoder and the differentiable simulator (one gradient rollout per guided step). 0 = off (the paper).
     # False: mu_best is always the latest predicted mean, whatever its cost (no selection); with B = 1 the
-    # sampler is then plain ancestral sampling of the LDM (a test checks it sample for sample).
+    # sampler is then plain ancestral sampling of the LDM for any K (a test checks it sample for sample).
     select: bool = True
+    # The ablation "with extra gradient guidance" (dcubed_grad): in the last `guide_fraction` of the
+    # evaluation steps the centre of the next samples is mu_best - guidance_scale * d cost / d mu_best, through
+    # the decoder and the differentiable simulator (one gradient rollout per guided step). 0 = off (the paper).
     guidance_scale: float = 0.0
     guide_fraction: float = 0.5
 
+    def __post_init__(self):
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"dcubed: unknown schedule {self.schedule!r} (one of {', '.join(SCHEDULES)})")
+        if self.start not in STARTS:
+            raise ValueError(f"dcubed: unknown start {self.start!r} (one of {', '.join(STARTS)})")
+        if self.samples < 1 or self.eval_steps < 1:
+            raise ValueError(f"dcubed: samples and eval_steps must be >= 1 (got {self.samples}, {self.eval_steps})")
+        if self.schedule == "strided" and self.start != "noise":
+            raise ValueError("dcubed: the strided schedule starts from noise (start: noise)")
+
     def guided(self, k: int, total: int) -> bool:
-        """Whether reverse step k of `total` (1-based) guides the samples of the next step."""
+        """Whether evaluation k of `total` (1-based) guides the samples of the next step."""
         return self.guidance_scale > 0 and k < total and k > total - round(total * self.guide_fraction)
 
     def rollouts(self, total: int) -> int:
-        """Rollouts of a run of `total` reverse steps: B + 1 each, plus one per guided step."""
-        return total * (self.samples + 1) + sum(self.guided(k, total) for k in range(1, total + 1))
+        """Rollouts of a run of `total` evaluations: B each, one per mean rolled out (every evaluation's on the
+        strided schedule; on the full one, none at step 0 -- the last evaluation, and the first with start:
+        samples), plus one per guided step."""
+        at_zero = 0 if self.schedule == "strided" else min(total, 1 + (self.start == "samples"))
+        return total * (self.samples + 1) - at_zero + sum(self.guided(k, total) for k in range(1, total + 1))
 
     def steps_for_budget(self, budget: int) -> int:
-        """The most reverse steps whose rollouts fit the budget (at least 1)."""
+        """The most evaluations whose rollouts fit the budget (at least 1)."""
         k = 1
         while self.rollouts(k + 1) <= budget:
             k += 1
         return k
 
+    def budget(self) -> int:
+        """Rollouts of this configuration as it stands."""
+        return self.rollouts(self.eval_steps)
+
 
 @dataclass
 class StepRecord:
-    step: int  # 1..K
-    diffusion_step: int  # tau_k
+    step: int  # 1..K: the evaluation
+    diffusion_step: int  # the reverse step i it happened at
     evaluations: int  # rollouts so far
     best_cost: float  # cost of what would be returned now (C_best, or the best evaluated: see the config)
-    current_cost: float  # cost of this step's predicted mean mu_i
+    current_cost: float  # cost of this step's predicted mean mu_i (nan where it was not rolled out)
     batch_best: float  # lowest cost among this step's B candidates
     elapsed_s: float
     total_steps: int = 0  # K
@@ -83,11 +124,12 @@ class Result:
 
 
 def strided_schedule(alphas_cumprod: torch.Tensor, k: int):
-    """The K diffusion steps to visit (descending) and, per step, the respaced posterior coefficients
-    (coef_x0, coef_xt, variance) of p(z_{tau_{k-1}} | z_{tau_k})."""
+    """The K diffusion steps to visit (descending, the last one 0) and, per step, the respaced posterior
+    coefficients (coef_x0, coef_xt, variance) of p(z_{tau_{k-1}} | z_{tau_k}). K = 1 visits only the top
+    step and jumps from there to clean latents in one posterior step."""
     n = len(alphas_cumprod)
     k = max(1, min(int(k), n))
-    taus = np.unique(np.round(np.linspace(0, n - 1, k)).astype(int))[::-1]
+    taus = [n - 1] if k == 1 else np.unique(np.round(np.linspace(0, n - 1, k)).astype(int))[::-1]
     abar = alphas_cumprod.double()
     coefs = []
     for j, t in enumerate(taus):
@@ -98,6 +140,17 @@ def strided_schedule(alphas_cumprod: torch.Tensor, k: int):
                       ((1 - a_prev) * (a_t / a_prev).sqrt() / (1 - a_t)).item(),
                       (beta * (1 - a_prev) / (1 - a_t)).item()))
     return [int(t) for t in taus], coefs
+
+
+def evaluation_steps(n_steps: int, k: int, first: int | None = None) -> list[int]:
+    """K distinct reverse steps, descending from `first` (default N - 1) to 0, evenly spaced; fewer when
+    there are fewer steps than K between `first` and 0."""
+    first = n_steps - 1 if first is None else int(first)
+    if not 0 <= first < n_steps:
+        raise ValueError(f"dcubed: evaluation start {first} outside the diffusion steps 0..{n_steps - 1}")
+    if k <= 1:
+        return [0]
+    return [int(t) for t in np.unique(np.round(np.linspace(0, first, k)).astype(int))[::-1]]
 
 
 class DCubed:
@@ -130,48 +183,148 @@ class DCubed:
 
     @torch.no_grad()
     def run(self, progress=None, should_stop=None) -> Result:
-        """Run the optimisation. `progress(record)` is called after every reverse step; `should_stop()`
-        returning True ends it after the current step (the best so far is returned)."""
+        """Run the optimisation. `progress(record)` is called after every evaluation; `should_stop()`
+        returning True ends it after the current one (the best so far is returned)."""
+        cfg = self.cfg
+        self._gen = torch.Generator(device=self.skills.device).manual_seed(cfg.seed)
+        self._shape = (cfg.samples, self.n_hands, self.skills.n_latents, self.skills.latent_dim)
+        self._best = (None, np.inf)  # the lowest-cost latents evaluated (sample or mean) and their cost
+        self._mu_best, self._c_best, self._evaluations = None, np.inf, 0
+        self._history, self._start = [], time.perf_counter()
+        walk = self._strided if cfg.schedule == "strided" else self._full
+        cancelled = walk(progress, should_stop)
+        z, c = self._best
+        if not cfg.return_best_evaluated and self._mu_best is not None:  # the paper's decode(mu_best)
+            z, c = self._mu_best, self._c_best
+        return Result(self.actions(z)[0], c, self._evaluations, self._history, cancelled)
+
+    # -- the two walks through the reverse process; each calls _evaluate at its evaluation steps and returns
+    #    whether it was cancelled before its last one
+    def _full(self, progress, should_stop) -> bool:
         cfg, sk = self.cfg, self.skills
-        gen = torch.Generator(device=sk.device).manual_seed(cfg.seed)
-        taus, coefs = strided_schedule(sk.ldm.alphas_cumprod, cfg.reverse_steps)
-        shape = (cfg.samples, self.n_hands, sk.n_latents, sk.latent_dim)
-        z = torch.randn(shape, generator=gen, device=sk.device)
-        mu_best, c_best, evaluations = None, np.inf, 0
-        best_z, best_evaluated = None, np.inf  # the lowest-cost latents evaluated, sample or mean
-        history, start, cancelled = [], time.perf_counter(), False
-        for k, (tau, (c_x0, c_xt, var)) in enumerate(zip(taus, coefs), start=1):
-            costs = self.problem.evaluate(self.actions(z))
-            evaluations += len(costs)
-            z_best = z[int(np.argmin(costs))][None]
-            x0 = sk.ldm.predict_x0(self._flat(z_best), tau, cfg.clip_x0)
-            mu = self._unflat(c_x0 * x0 + c_xt * self._flat(z_best))
-            cost_mu = float(self.mean_problem.evaluate(self.actions(mu))[0])
-            evaluations += 1
-            if cost_mu < c_best or not cfg.select:
-                mu_best, c_best = mu, cost_mu
-            for cand, c in ((z_best, float(np.min(costs))), (mu, cost_mu)):
-                if c < best_evaluated:
-                    best_z, best_evaluated = cand, c
-            reported = best_evaluated if cfg.return_best_evaluated else c_best
-            record = StepRecord(k, tau, evaluations, reported, cost_mu, float(np.min(costs)),
-                                time.perf_counter() - start, len(taus),
-                                max(0.0, 1.0 - reported / max(self.problem.d0_in_loop, 1e-12)))
-            history.append(record)
-            if progress is not None:
-                progress(record)
+        z, top, done = self._noise(), sk.n_steps - 1, 0
+        if cfg.start == "samples":
+            # the first evaluation: B clean samples of the LDM (no selection on the way), then the best one
+            # re-noised to restart_step, q(z_top | z_best), where the other K - 1 evaluations begin
+            for i in range(top, -1, -1):
+                z = self._ancestral(z, i)
+            taus = [0] + evaluation_steps(sk.n_steps, cfg.eval_steps - 1, cfg.restart_step)
+            taus = taus[:cfg.eval_steps]
+            self._evaluate(z)
+            self._mu_best, self._c_best = self._best  # clean latents: each candidate is its own mean
+            self._report(1, 0, len(taus), progress)
+            done = 1
+            if len(taus) == 1 or (should_stop is not None and should_stop()):
+                return len(taus) > 1
+            top = taus[1]
+            abar = sk.ldm.alphas_cumprod[top]
+            z = abar.sqrt() * self._best[0] + (1 - abar).sqrt() * self._noise()
+        else:
+            taus = evaluation_steps(sk.n_steps, cfg.eval_steps)
+        total = len(taus)
+        for i in range(top, -1, -1):
+            if done == total or i != taus[done]:  # between evaluations the LDM carries the samples down
+                z = self._ancestral(z, i)
+                continue
+            done += 1
+            centre, spread = self._select(z, i)
+            self._report(done, i, total, progress)
             if should_stop is not None and should_stop():
-                cancelled = k < len(taus)
-                break
-            noise = torch.randn(shape, generator=gen, device=sk.device)
-            centre = mu_best
+                return done < total
+            if i > 0:
+                if cfg.guided(done, total):
+                    centre = self._guided(centre)
+                    self._evaluations += 1
+                z = centre + spread * self._noise()
+        return False
+
+    def _strided(self, progress, should_stop) -> bool:
+        """The old sampler: K Gaussian jumps between K of the N steps (kept for the ablation)."""
+        cfg = self.cfg
+        taus, coefs = strided_schedule(self.skills.ldm.alphas_cumprod, cfg.eval_steps)
+        z = self._noise()
+        for k, (tau, (c_x0, c_xt, var)) in enumerate(zip(taus, coefs), start=1):
+            z_best = self._evaluate(z)
+            x0 = self.skills.ldm.predict_x0(self._flat(z_best), tau, cfg.clip_x0)
+            self._consider_mean(self._unflat(c_x0 * x0 + c_xt * self._flat(z_best)))
+            self._report(k, tau, len(taus), progress)
+            if should_stop is not None and should_stop():
+                return k < len(taus)
+            centre = self._mu_best
             if cfg.guided(k, len(taus)):
-                centre = self._guided(mu_best)
-                evaluations += 1
-            z = centre + (var ** 0.5) * noise
-        if cfg.return_best_evaluated:
-            return Result(self.actions(best_z)[0], best_evaluated, evaluations, history, cancelled)
-        return Result(self.actions(mu_best)[0], c_best, evaluations, history, cancelled)
+                centre = self._guided(centre)
+                self._evaluations += 1
+            z = centre + (var ** 0.5) * self._noise()
+        return False
+
+    # -- one evaluation (Algorithm 1, lines 5-10)
+    def _select(self, z, i):
+        """Roll out the B candidates at step i and the posterior mean mu_i of the best one (mu_best if it is
+        the best mean yet); returns the centre and spread of the next samples (at step i - 1): N(mu_i,
+        Sigma_i). At step 0 the candidates are first carried to clean latents, where the best one is its own
+        mean (no extra rollout).
+
+        Algorithm 1 centres the next samples on mu_best, which, when this step's mean is worse, is the mean of
+        an earlier evaluation -- a latent of a noisier step. With every step evaluated that step is the one
+        before; with K of 200 it is up to 100 steps back, and N(mu_best, Sigma_i) puts it at step i - 1 with
+        far too little noise: the LDM collapses it (decoded mean |a| 0.008 against 0.097 for its own samples,
+        K = 3, test_dcubed.py). So the next samples always follow this step's best candidate; mu_best and
+        C_best decide only what is returned (return_best_evaluated: False)."""
+        if i == 0:
+            z_best = self._evaluate(self._ancestral(z, 0))
+            if self._batch_best < self._c_best or not self.cfg.select:
+                self._mu_best, self._c_best = z_best, self._batch_best
+            return z_best, 0.0
+        z_best = self._evaluate(z)
+        mu, var, _ = self.skills.posterior(self._flat(z_best), i, self.cfg.clip_x0)
+        mu = self._unflat(mu)
+        self._consider_mean(mu)
+        return mu, var[0].sqrt()
+
+    def _evaluate(self, z):
+        """Roll out the B candidates; returns the best one (1, hands, 15, Z)."""
+        costs = self.problem.evaluate(self.actions(z))
+        self._evaluations += len(costs)
+        b = int(np.argmin(costs))
+        self._batch_best, self._current = float(costs[b]), float("nan")
+        if costs[b] < self._best[1]:
+            self._best = (z[b][None].clone(), float(costs[b]))
+        return z[b][None]
+
+    def _consider_mean(self, mu) -> bool:
+        """Roll out a predicted mean; it becomes mu_best when it beats C_best (always, without selection)."""
+        cost = float(self.mean_problem.evaluate(self.actions(mu))[0])
+        self._evaluations += 1
+        self._current = cost
+        if cost < self._best[1]:
+            self._best = (mu.clone(), cost)
+        if cost < self._c_best or not self.cfg.select:
+            self._mu_best, self._c_best = mu, cost
+            return True
+        return False
+
+    def _report(self, k, i, total, progress):
+        reported = self._best[1] if self.cfg.return_best_evaluated or self._mu_best is None else self._c_best
+        record = StepRecord(k, int(i), self._evaluations, reported, self._current, self._batch_best,
+                            time.perf_counter() - self._start, total,
+                            max(0.0, 1.0 - reported / max(self.problem.d0_in_loop, 1e-12)))
+        self._history.append(record)
+        if progress is not None:
+            progress(record)
+
+    # -- the LDM's reverse process
+    def _noise(self):
+        return torch.randn(self._shape, generator=self._gen, device=self.skills.device)
+
+    def _mean(self, z, i):
+        mu, _, _ = self.skills.posterior(self._flat(z), i, self.cfg.clip_x0)
+        return self._unflat(mu)
+
+    def _ancestral(self, z, i):
+        """One step of the LDM's ancestral sampling, z_i -> z_{i-1}, for every sample."""
+        mu, var, _ = self.skills.posterior(self._flat(z), i, self.cfg.clip_x0)
+        mu = self._unflat(mu)
+        return mu + var[0].sqrt() * self._noise() if i > 0 else mu
 
     def _guided(self, mu: torch.Tensor) -> torch.Tensor:
         """mu - gamma * d cost(decode(mu)) / d mu, through the decoder and the differentiable simulator."""

@@ -193,7 +193,7 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
         cfg.seed = req.seed
         cfg.samples = int(req.samples or cfg.samples)
         if req.budget:
-            cfg.reverse_steps = cfg.steps_for_budget(int(req.budget))
+            cfg.eval_steps = cfg.steps_for_budget(int(req.budget))
         samples, needs_skills, differentiable = cfg.samples, True, False
     else:
         _, opt_cls, needs_skills = BASELINES[req.method]
