@@ -5,7 +5,7 @@ A bad request exits 2 before any node starts. Then each way a run can fail while
 exits, a plan that fails, a plan later than its deadline, an execution that ends with an error code, a
 Ctrl-C -- must stop the other nodes cleanly and end the command within EXIT_S of the failure, with the
 failure on stderr and in summary.json, no process of the run left, and a complete, readable MCAP log.
-None of them needs a whole plan except the execution's, which plans hold_still (one rollout).
+None of them needs a whole plan except the execution's, which plans with 2 rollouts.
 """
 import json
 import os
@@ -121,6 +121,7 @@ def assert_failed_cleanly(run: Demo, failed_at: float, rc: int, stage: str, mess
     err = run.text("stderr")
     assert got == rc, f"{run.text()}\n{err}"
     assert run.ended - failed_at < EXIT_S, f"exited {run.ended - failed_at:.1f} s after the failure"
+    print(f"exit {got} {run.ended - failed_at:.2f} s after the failure ({stage})")
     assert f"FAILED ({stage}): " in err and re.search(message, err), err
     assert "Traceback" not in err + run.text(), err
     run_dir = run.run_dir()
@@ -198,14 +199,15 @@ def test_a_plan_later_than_its_deadline_stops_the_nodes_and_the_job(demo):
 
 
 def test_an_execution_that_ends_with_an_error_code_stops_the_nodes_and_the_job(demo):
-    # hold_still plans in one rollout; no simulated hand tracks a plan to a micro-radian
-    run = demo("--task", "flip", "--goal", "2", "--method", "hold_still", "--arch", "cpu", "--path-tolerance", "1e-6")
+    # the smallest D-Cubed plan (1 candidate, 2 rollouts) moves the fingers; no hand tracks that to a micro-radian
+    run = demo("--task", "flip", "--goal", "2", "--budget", "2", "--samples", "1", "--arch", "cpu",
+               "--path-tolerance", "1e-6")
     nodes = run.nodes()
     run.wait_line(r"^plan received", timeout=600)
     summary = assert_failed_cleanly(run, time.monotonic(), 1, "execute",
                                     r"the execution ended with error code -4 \(PATH_TOLERANCE_VIOLATED\)",
                                     "leap_driver.log", list(nodes.values()))
-    assert summary["plan"]["evaluations"] == 1 and Path(summary["plan"]["files"]["trajectory"]).is_file()
+    assert summary["plan"]["evaluations"] <= 2 and Path(summary["plan"]["files"]["trajectory"]).is_file()
     assert summary["exit_codes"] == {"recorder": 0, "leap_driver": 0, "planner": 0}
 
 

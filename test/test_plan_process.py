@@ -1,8 +1,13 @@
 """A plan in a process of its own: the same plan as in-process, progress and files carried back, a
 cancel honoured, errors raised with their type, and a child that dies reported without taking the
-caller down (the planner node keeps serving)."""
+caller down (the planner node keeps serving); the other way round, a plan process ends with its caller,
+and a save cut short leaves no run folder that looks complete."""
 import os
 import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -48,3 +53,42 @@ def test_a_child_that_dies_is_reported_and_the_caller_goes_on():
         plan_in_subprocess(REQ, progress=kill_it, on_start=pids.append)
     plan, _ = plan_in_subprocess(REQ)  # the next plan runs as usual
     assert plan.evaluations == 3
+
+
+SAVER = """
+import sys
+from dcubed_ros.optim.plan_process import plan_in_subprocess
+from dcubed_ros.optim.planning import PlanRequest
+plan_in_subprocess(PlanRequest("flip", 2, "hold_still", "quick", arch="cpu"), sys.argv[1], render=True,
+                   on_start=lambda pid: print("pid", pid, flush=True))
+"""
+
+
+def _gone(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except FileNotFoundError:
+        return True
+
+
+def test_a_plan_process_whose_caller_is_killed_while_saving_ends_and_leaves_no_run_that_looks_complete(tmp_path):
+    out = tmp_path / "run"
+    caller = subprocess.Popen([sys.executable, "-c", SAVER, str(out)], stdout=subprocess.PIPE, text=True)
+    try:
+        pid = int(next(line for line in caller.stdout if line.startswith("pid ")).split()[1])
+        partial = out.with_name("run.partial")
+        deadline = time.monotonic() + 300
+        while not (partial / "curve.png").exists():  # saving: the video is being rendered next
+            assert caller.poll() is None and time.monotonic() < deadline, "the plan was never saved"
+            time.sleep(0.01)
+        caller.kill()
+        killed = time.monotonic()
+        while not _gone(pid) and time.monotonic() - killed < 10:
+            time.sleep(0.05)
+        assert _gone(pid), "the plan process outlived its caller"
+        print(f"plan process gone {time.monotonic() - killed:.2f} s after its caller's SIGKILL")
+    finally:
+        caller.kill()
+        caller.wait()
+    assert not out.exists() and not (partial / "summary.json").exists()
+    assert {p.name for p in partial.iterdir()} <= {"actions.npy", "trajectory.json", "curve.png", "rollout.mp4"}

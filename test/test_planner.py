@@ -4,7 +4,10 @@ on the way, a Plan action goal is optimised and can be cancelled, and the run's 
 The child planner runs the real optimisation (flip task, quick profile) with a tiny budget: 2 samples.
 """
 import json
+import re
 import signal
+import time
+from pathlib import Path
 
 import pytest
 from rclpy.action import ActionClient
@@ -63,3 +66,83 @@ def test_planner_plans_on_start_publishes_latched_and_serves_cancellable_plans(p
     assert len(feedback) < 3, "cancel stops within one diffusion step"
     child.send_signal(signal.SIGINT)
     assert child.wait(timeout=30) == 0, child.output()
+
+
+def _gone(pid: int) -> bool:
+    """The process has ended (a zombie nobody reaps counts as ended)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except FileNotFoundError:
+        return True
+
+
+def _wait_output(child, pattern, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if m := re.search(pattern, child.output()):
+            return m
+        assert child.poll() is None, child.output()
+        time.sleep(0.05)
+    raise AssertionError(f"no {pattern!r} in {timeout} s:\n{child.output()}")
+
+
+def test_plan_goals_that_cannot_run_are_rejected_at_goal_time_with_the_demo_message(python_child, make_node,
+                                                                                  spin_until, tmp_path):
+    from dcubed_ros.optim.planning import InvalidRequest, PlanRequest, check_request
+
+    # samples comes from the planner's parameter: -1 makes an otherwise good goal invalid
+    child = python_child(CHILD, "--no-plan-on-start", "--samples", "-1", "--output-dir", str(tmp_path))
+    node = make_node("planner_goal_test")
+    client = ActionClient(node, Plan, "/dcubed/plan")
+    assert spin_until(lambda: client.server_is_ready() or child.poll() is not None, timeout=60), child.output()
+    goals = [Plan.Goal(task="nope"), Plan.Goal(task="flip", goal_index=99), Plan.Goal(task="flip", goal_index=-1),
+             Plan.Goal(task="flip", method="nope"), Plan.Goal(task="flip", profile="nope"),
+             Plan.Goal(task="flip", budget=-1), Plan.Goal(task="flip", goal_index=2)]
+    for goal in goals:
+        req = PlanRequest(goal.task, goal.goal_index, goal.method or "dcubed", goal.profile or "quick",
+                          budget=goal.budget, samples=-1)
+        with pytest.raises(InvalidRequest) as e:
+            check_request(req)
+        t0 = time.monotonic()
+        future = client.send_goal_async(goal)
+        assert spin_until(future.done, timeout=10)
+        assert not future.result().accepted and time.monotonic() - t0 < 3
+        # rclpy's goal response has no text: the planner's log has the message `dcubed demo` prints
+        _wait_output(child, re.escape(f"Plan goal rejected: {e.value}"), timeout=5)
+    assert "planning in process" not in child.output()
+    assert child.poll() is None, "the planner goes on serving"
+
+
+def test_a_plan_process_ends_with_its_planner_when_the_planner_is_killed(python_child, tmp_path):
+    child = python_child(CHILD, "--task", "flip", "--goal-index", "2", "--samples", "2", "--budget", "30",
+                         "--output-dir", str(tmp_path), "--ros-args", "-p", "arch:=cpu")
+    pid = int(_wait_output(child, r"planning in process (\d+)", timeout=120).group(1))
+    time.sleep(3.0)  # into its start-up: loading the skills, compiling the simulator
+    assert not _gone(pid)
+    child.send_signal(signal.SIGKILL)
+    killed = time.monotonic()
+    while not _gone(pid) and time.monotonic() - killed < 10:
+        time.sleep(0.05)
+    assert _gone(pid), "the plan process outlived its planner"
+    print(f"plan process gone {time.monotonic() - killed:.2f} s after its planner's SIGKILL")
+    assert not list(tmp_path.rglob("summary.json"))
+
+
+def test_a_planner_stopped_during_a_plan_goal_exits_at_once_and_its_plan_process_with_it(python_child, make_node,
+                                                                                        spin_until, tmp_path):
+    child = python_child(CHILD, "--no-plan-on-start", "--samples", "2", "--output-dir", str(tmp_path),
+                         "--ros-args", "-p", "arch:=cpu")
+    node = make_node("planner_stop_test")
+    client = ActionClient(node, Plan, "/dcubed/plan")
+    assert spin_until(lambda: client.server_is_ready() or child.poll() is not None, timeout=60), child.output()
+    future = client.send_goal_async(Plan.Goal(task="flip", goal_index=2, budget=30))
+    assert spin_until(future.done, timeout=10) and future.result().accepted
+    pid = int(_wait_output(child, r"planning in process (\d+)", timeout=60).group(1))
+    child.send_signal(signal.SIGTERM)  # the planner alone, as a launcher stops it: not its process group
+    stopped = time.monotonic()
+    assert child.wait(timeout=30) == 0, child.output()
+    took = time.monotonic() - stopped
+    while not _gone(pid) and time.monotonic() - stopped < 10:
+        time.sleep(0.05)
+    assert took < 10 and _gone(pid), f"planner exited after {took:.1f} s; plan process gone: {_gone(pid)}"
+    print(f"planner exited {took:.2f} s after SIGTERM, its plan process with it")

@@ -82,6 +82,7 @@ def make_node(overrides=None):
             self.jobs: "queue.Queue[Job]" = queue.Queue()
             self.current: Job | None = None
             self.published = threading.Event()
+            self.stopping = threading.Event()
             self.worker = threading.Thread(target=self._work, name="planner-worker", daemon=True)
             self.worker.start()
             self.action = ActionServer(self, PlanAction, self.p["action_name"], execute_callback=self._execute,
@@ -179,6 +180,9 @@ def make_node(overrides=None):
             while not job.done.wait(0.1):
                 if goal_handle.is_cancel_requested:
                     job.cancel.set()
+                if self.stopping.is_set():  # the executor's shutdown waits for this callback: do not keep it
+                    job.error = job.error or "the planner was stopped during the plan"
+                    break
             result = PlanAction.Result()
             if job.error or job.plan is None:
                 result.success, result.message = False, job.error or "the planner stopped before the plan ended"
@@ -197,6 +201,9 @@ def make_node(overrides=None):
             return result
 
         def shutdown(self):
+            """Stop at once: the plan is cancelled, a goal waiting for it is aborted, and the plan process,
+            a child of this one, ends with it (plan_process)."""
+            self.stopping.set()
             if self.current is not None:
                 self.current.cancel.set()
             self.jobs.put(None)

@@ -19,9 +19,8 @@ import queue
 import signal
 import threading
 import time
+from dataclasses import asdict
 from pathlib import Path
-
-from .planning import Plan, PlanRequest
 
 PARENT_GONE = 75  # the exit status of a plan process whose parent went first
 
@@ -52,11 +51,14 @@ def _die_with_parent(parent_pid: int, period_s: float = 0.5):
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def _child(req: PlanRequest, out_dir, step_duration_s: float, render: bool, events, stop, parent_pid=None):
-    from .planning import make_plan, save_plan
-
+def _child(request: dict, out_dir, step_duration_s: float, render: bool, events, stop, parent_pid=None):
+    # First the watch, then the heavy imports (torch, Taichi: seconds). This module imports nothing heavy
+    # and the request comes as a plain dict, so that the child is watched from its first ~0.1 s.
     if parent_pid is not None:
         _die_with_parent(parent_pid)
+    from .planning import PlanRequest, make_plan, save_plan
+
+    req = PlanRequest(**request)
     try:
         plan = make_plan(req, progress=lambda rec: events.put(("progress", rec)), should_stop=stop.is_set)
         files = save_plan(plan, out_dir, step_duration_s, render) if out_dir is not None else {}
@@ -80,7 +82,7 @@ def plan_in_subprocess(req: PlanRequest, out_dir=None, step_duration_s: float = 
     ctx = multiprocessing.get_context("spawn")
     events, stop = ctx.Queue(), ctx.Event()
     out_dir = None if out_dir is None else str(Path(out_dir))
-    proc = ctx.Process(target=_child, args=(req, out_dir, step_duration_s, render, events, stop, os.getpid()),
+    proc = ctx.Process(target=_child, args=(asdict(req), out_dir, step_duration_s, render, events, stop, os.getpid()),
                        name=f"plan-{req.task}-{req.goal_index}", daemon=True)
     proc.start()
     if on_start is not None:
