@@ -131,7 +131,8 @@ def _signal_group(p: subprocess.Popen, sig):
 
 class _Signals:
     """SIGINT/SIGTERM set a flag the job's loops check (instead of rclpy's handler, which tears the context
-    down under them and ends in an ExternalShutdownException); the previous handlers come back at exit."""
+    down under them and ends in an ExternalShutdownException), for the whole job, its summary included; the
+    previous handlers come back at exit."""
 
     def __init__(self):
         self.received = None
@@ -185,17 +186,17 @@ def run_demo(task="folding", goal_index=0, profile="quick", budget=0, samples=0,
             summary["failure"] = f.as_dict() | {"after_s": round(time.monotonic() - t0, 2)}
         finally:
             graph.stop_all()
-    plans = sorted(p for p in run_dir.glob("*/summary.json") if p.parent.name != "log"
-                   and not p.parent.name.endswith(".partial"))
-    if plans:
-        plan = json.loads(plans[-1].read_text())
-        summary["plan"] = {k: plan[k] for k in ("normalised_improvement", "d0", "final_distance", "evaluations",
-                                                "elapsed_s", "files")}
-    summary["mcap"] = [str(p) for p in sorted(run_dir.rglob("*.mcap"))]
-    summary["exit_codes"] = {n: p.returncode for n, p in graph.procs.items()}
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
-    log(f"summary: {run_dir / 'summary.json'}")
-    return summary
+        plans = sorted(p for p in run_dir.glob("*/summary.json") if p.parent.name != "log"
+                       and not p.parent.name.endswith(".partial"))
+        if plans:
+            plan = json.loads(plans[-1].read_text())
+            summary["plan"] = {k: plan[k] for k in ("normalised_improvement", "d0", "final_distance", "evaluations",
+                                                    "elapsed_s", "files")}
+        summary["mcap"] = [str(p) for p in sorted(run_dir.rglob("*.mcap"))]
+        summary["exit_codes"] = {n: p.returncode for n, p in graph.procs.items()}
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+        log(f"summary: {run_dir / 'summary.json'}")
+        return summary
 
 
 def _drive(graph: Graph, req, t0: float, deadline_s: float, path_tolerance: float, signals, log) -> dict:
