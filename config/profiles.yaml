@@ -51,6 +51,10 @@ quick:
     dcubed_raw:                # ablation: the same sampler over a diffusion model of raw actions (no skills)
       samples: 8
       eval_steps: 10
+    dcubed_strided:            # ablation: the old sampler, K Gaussian jumps between K of the 200 steps
+      samples: 8
+      eval_steps: 10
+      schedule: strided
     dcubed_grad:               # ablation: D-Cubed plus gradient guidance of the sample centre (second half)
       samples: 8
       eval_steps: 10
@@ -101,6 +105,10 @@ paper:
     dcubed_raw:                # ablation: the same sampler over a diffusion model of raw actions (no skills)
       samples: 16
       eval_steps: 50
+    dcubed_strided:            # ablation: the old sampler, K Gaussian jumps between K of the 200 steps
+      samples: 16
+      eval_steps: 50
+      schedule: strided
     dcubed_grad:               # ablation: D-Cubed plus gradient guidance of the sample centre (second half)
       samples: 16
       eval_steps: 50

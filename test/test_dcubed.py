@@ -136,13 +136,17 @@ class EqualCosts(CountingToy):
 
 def test_unselected_candidates_move_like_the_play_data(play):
     """With every cost equal nothing is selected for, and the last batch of candidates should be LDM samples:
-    their mean |action| within 20% of the held-out play data's (at K = 3 the strided jump gave 0.019 against
-    the play data's 0.101)."""
+    their mean |action| within 20% of the held-out play data's (the strided jump of K = 2 gave 0.019 against
+    the play data's 0.101). At K = 2 the first evaluation is at step 199, so the candidates at step 0 are
+    nearly independent samples."""
     skills = load_skills("quick")
-    toy = EqualCosts(16)
-    DCubed(skills, toy, EqualCosts(1), DCubedConfig(samples=16, eval_steps=3, seed=2)).run()
+    toy = EqualCosts(32)
+    DCubed(skills, toy, EqualCosts(1), DCubedConfig(samples=32, eval_steps=2, seed=2)).run()
     ours, theirs = np.abs(toy.seen[-1]).mean(), np.abs(play[2].actions).mean()
     assert abs(ours - theirs) < 0.2 * theirs, (ours, theirs)
+    collapsed = EqualCosts(32)
+    DCubed(skills, collapsed, EqualCosts(1), DCubedConfig(samples=32, eval_steps=2, seed=2, schedule="strided")).run()
+    assert np.abs(collapsed.seen[-1]).mean() < 0.5 * theirs  # what this test guards against
 
 
 def test_the_first_evaluation_can_be_clean_samples():
@@ -157,6 +161,9 @@ def test_the_first_evaluation_can_be_clean_samples():
     assert [r.diffusion_step for r in res.history] == [0, 60, 0]
     assert res.evaluations == cfg.budget() == 3 * 3 + 1 == sum(len(a) for a in toy.seen + mean_toy.seen)
     assert res.cost <= min(np.abs(a).mean() for a in toy.seen[0])  # never worse than the best first sample
+    two_cfg = DCubedConfig(samples=3, eval_steps=2, seed=4, start="samples")
+    two = DCubed(skills, CountingToy(3), CountingToy(1), two_cfg).run()
+    assert [r.diffusion_step for r in two.history] == [0, 0] and two.evaluations == 6  # re-noised, carried to 0
     with pytest.raises(ValueError, match="start"):
         DCubedConfig(start="later")
 

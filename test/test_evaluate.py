@@ -10,11 +10,11 @@ from dcubed_ros.optim.evaluate import evaluate, group_state_path, load_results, 
 
 
 def test_runner_resumes_and_tables(tmp_path):
-    kw = dict(methods=["dcubed"], tasks=["flip"], goals=[4], seeds=[0, 1], budget=3, samples=2, out=tmp_path,
+    kw = dict(methods=["dcubed"], tasks=["flip"], goals=[4], seeds=[0, 1], budget=2, samples=2, out=tmp_path,
               arch="cpu", log=lambda *a: None)
     rows = evaluate(**kw)
     assert len(rows) == 2 and {r["seed"] for r in rows} == {0, 1}
-    assert all(r["evaluations"] == 3 and 0 <= r["normalised_improvement"] <= 1 for r in rows)
+    assert all(r["evaluations"] == 2 and 0 <= r["normalised_improvement"] <= 1 for r in rows)
     head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True,
                           cwd=Path(__file__).parent).stdout.strip()
     assert head and all(r["commit"].split("+")[0] == head for r in rows)  # which code made each row
@@ -323,8 +323,9 @@ def test_a_killed_evaluation_takes_its_workers_with_it(tmp_path):
 
 
 def test_an_evaluation_without_a_budget_gets_the_profiles_dcubed_budget():
-    """The documented full-protocol command leaves --budget out: every method then gets the paper's 850."""
+    """The documented full-protocol command leaves --budget out: every method then gets D-Cubed's 849 (50
+    evaluations of 16 candidates and a mean, none at step 0)."""
     from dcubed_ros.cli import default_budget
 
-    assert default_budget("quick") == 10 * (8 + 1)
-    assert default_budget("paper") == 50 * (16 + 1)
+    assert default_budget("quick") == 10 * (8 + 1) - 1
+    assert default_budget("paper") == 50 * (16 + 1) - 1

@@ -18,13 +18,13 @@ from dcubed_ros.hand import JOINT_NAMES
 @pytest.mark.slow
 def test_main_job_plans_executes_and_records(tmp_path, monkeypatch):
     monkeypatch.setenv("DCUBED_NO_ROS2_RUN", "1")
-    summary = run_demo(task="flip", goal_index=3, profile="quick", budget=3, samples=2, out=str(tmp_path),
+    summary = run_demo(task="flip", goal_index=3, profile="quick", budget=2, samples=2, out=str(tmp_path),
                        arch="cpu", timeout_s=600, log=lambda *a: None)
     assert summary["execution"]["error_code"] == 0, summary
     assert summary["exit_codes"] == {"recorder": 0, "leap_driver": 0, "planner": 0}
     run = Path(summary["run_dir"])
     plan = json.loads(next(run.glob("*/trajectory.json")).read_text())
-    assert summary["plan"]["evaluations"] == 3 and Path(summary["plan"]["files"]["curve"]).is_file()
+    assert summary["plan"]["evaluations"] == 2 and Path(summary["plan"]["files"]["curve"]).is_file()
     assert Path(summary["plan"]["files"]["video"]).stat().st_size > 10_000
     (log,) = summary["mcap"]
 
@@ -37,7 +37,7 @@ def test_main_job_plans_executes_and_records(tmp_path, monkeypatch):
     traj = msgs["/dcubed/trajectory"][-1]
     assert list(traj.joint_names) == plan["joint_names"]
     np.testing.assert_allclose([p.positions for p in traj.points], plan["positions"], atol=1e-6)
-    assert msgs["/dcubed/progress"][0].evaluations == 3
+    assert msgs["/dcubed/progress"][0].evaluations == 2
     # the simulated hand followed the fingers of the plan: the last joint states sit at the final point
     final = np.array(plan["positions"][-1][:16])
     state = msgs["/leap_hand/joint_states"][-1]

@@ -15,7 +15,7 @@ import pytest
 from dcubed_ros.optim.plan_process import PlanningCrashed, plan_in_subprocess
 from dcubed_ros.optim.planning import PlanRequest
 
-REQ = PlanRequest("flip", 2, "dcubed", "quick", seed=0, budget=3, arch="cpu", samples=2)
+REQ = PlanRequest("flip", 2, "dcubed", "quick", seed=0, budget=2, arch="cpu", samples=2)
 
 
 def test_plan_in_a_child_returns_progress_files_and_the_same_plan_as_in_process(tmp_path):
@@ -25,7 +25,7 @@ def test_plan_in_a_child_returns_progress_files_and_the_same_plan_as_in_process(
     plan, files = plan_in_subprocess(REQ, tmp_path / "run", render=False, progress=records.append,
                                      on_start=pids.append)
     assert pids and pids[0] != os.getpid()
-    assert records and records[-1].evaluations == plan.evaluations == 3
+    assert records and records[-1].evaluations == plan.evaluations == 2
     assert {"actions", "trajectory", "summary"} <= set(files) and all(p.exists() for p in files.values())
     here = make_plan(REQ)
     np.testing.assert_allclose(plan.actions, here.actions, atol=1e-6)
@@ -52,7 +52,7 @@ def test_a_child_that_dies_is_reported_and_the_caller_goes_on():
     with pytest.raises(PlanningCrashed, match="killed by SIGKILL without a result"):
         plan_in_subprocess(REQ, progress=kill_it, on_start=pids.append)
     plan, _ = plan_in_subprocess(REQ)  # the next plan runs as usual
-    assert plan.evaluations == 3
+    assert plan.evaluations == 2
 
 
 SAVER = """

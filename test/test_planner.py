@@ -24,7 +24,7 @@ CHILD = "import sys; from dcubed_ros.nodes.planner import main; sys.exit(main(sy
 @pytest.mark.slow
 def test_planner_plans_on_start_publishes_latched_and_serves_cancellable_plans(python_child, make_node,
                                                                                spin_until, tmp_path):
-    child = python_child(CHILD, "--task", "flip", "--goal-index", "2", "--samples", "2", "--budget", "3",
+    child = python_child(CHILD, "--task", "flip", "--goal-index", "2", "--samples", "2", "--budget", "2",
                          "--output-dir", str(tmp_path), "--ros-args", "-p", "render_video:=false",
                          "-p", "arch:=cpu")
     node = make_node("planner_test")
@@ -37,7 +37,7 @@ def test_planner_plans_on_start_publishes_latched_and_serves_cancellable_plans(p
     node.create_subscription(JointTrajectory, "/dcubed/trajectory", trajectories.append, latched)
     assert spin_until(lambda: trajectories, timeout=240), child.output()
     traj = trajectories[0]
-    assert progress[0].task == "flip" and progress[0].method == "dcubed" and progress[0].evaluations == 3
+    assert progress[0].task == "flip" and progress[0].method == "dcubed" and progress[0].evaluations == 2
     assert list(traj.joint_names[:16]) == list(JOINT_NAMES) and traj.joint_names[16] == "base_x"
     assert len(traj.points) == 151 and all(len(p.positions) == 22 for p in traj.points)
     times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in traj.points]
@@ -45,7 +45,7 @@ def test_planner_plans_on_start_publishes_latched_and_serves_cancellable_plans(p
     runs = list(tmp_path.iterdir())
     assert len(runs) == 1
     summary = json.loads((runs[0] / "summary.json").read_text())
-    assert summary["evaluations"] == 3 and 0.0 <= summary["normalised_improvement"] <= 1.0
+    assert summary["evaluations"] == 2 and 0.0 <= summary["normalised_improvement"] <= 1.0
     assert (runs[0] / "actions.npy").is_file() and (runs[0] / "curve.png").is_file()
 
     # a Plan goal of 3 reverse steps, cancelled after its first feedback

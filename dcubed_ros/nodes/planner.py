@@ -28,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planner", description=DESCRIPTION)
     parser.add_argument("--task", help="task name, e.g. folding (parameter 'task')")
     parser.add_argument("--goal-index", type=int, help="index of the goal shape (parameter 'goal_index')")
-    parser.add_argument("--method", help="dcubed, an ablation (dcubed_raw, dcubed_grad), a baseline (mppi, skill_mppi, diffusion_es, ldm_guidance, grad_opt) or hold_still (no motion) (parameter 'method')")
+    parser.add_argument("--method", help="dcubed, an ablation (dcubed_raw, dcubed_grad, dcubed_strided), a baseline (mppi, skill_mppi, diffusion_es, ldm_guidance, grad_opt) or hold_still (no motion) (parameter 'method')")
     parser.add_argument("--profile", help="quick (CPU) or paper (GPU) (parameter 'profile')")
     parser.add_argument("--budget", type=int, help="simulator rollouts, 0 = profile default (parameter 'budget')")
     parser.add_argument("--samples", type=int, help="D-Cubed candidates per step, 0 = profile default")

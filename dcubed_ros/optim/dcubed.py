@@ -216,7 +216,7 @@ class DCubed:
             done = 1
             if len(taus) == 1 or (should_stop is not None and should_stop()):
                 return len(taus) > 1
-            top = taus[1]
+            top = cfg.restart_step  # with K = 2 the one evaluation left is of the clean latents, at step 0
             abar = sk.ldm.alphas_cumprod[top]
             z = abar.sqrt() * self._best[0] + (1 - abar).sqrt() * self._noise()
         else:

@@ -29,7 +29,7 @@ from .problem import Problem
 
 # D-Cubed and its ablations (over raw actions instead of skills; with extra gradient guidance), the baselines,
 # then the reference of no motion
-DCUBED_VARIANTS = ("dcubed", "dcubed_raw", "dcubed_grad")
+DCUBED_VARIANTS = ("dcubed", "dcubed_raw", "dcubed_grad", "dcubed_strided")
 METHODS = DCUBED_VARIANTS + ("mppi", "skill_mppi", "diffusion_es", "ldm_guidance", "grad_opt", "hold_still")
 BASE_NAMES = ("base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz")
 

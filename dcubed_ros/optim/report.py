@@ -29,9 +29,9 @@ import numpy as np
 from .evaluate import PAPER_TASK_ORDER
 
 # Methods in the order figures and tables list them; others follow alphabetically.
-METHOD_ORDER = ("dcubed", "dcubed_raw", "dcubed_grad", "diffusion_es", "ldm_guidance", "skill_mppi", "mppi",
-                "grad_opt", "hold_still")
-DIFFUSION_METHODS = ("dcubed", "dcubed_raw", "dcubed_grad", "diffusion_es", "ldm_guidance")
+METHOD_ORDER = ("dcubed", "dcubed_raw", "dcubed_grad", "dcubed_strided", "diffusion_es", "ldm_guidance", "skill_mppi",
+                "mppi", "grad_opt", "hold_still")
+DIFFUSION_METHODS = ("dcubed", "dcubed_raw", "dcubed_grad", "dcubed_strided", "diffusion_es", "ldm_guidance")
 BASELINES = ("mppi", "skill_mppi", "diffusion_es", "ldm_guidance", "grad_opt")  # the paper's table, less PPO
 SETTING_FIELDS = ("profile", "budget", "samples")
 
