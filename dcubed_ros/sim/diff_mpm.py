@@ -29,6 +29,7 @@ pass repeat bit for bit when a window is re-simulated.
 import numpy as np
 import taichi as ti
 
+from . import backend
 from .contact import MIN_NODE_MASS_FRACTION, bspline_weights, gather, primitive_contact, primitive_reach, walls
 from .material import corotated_stress, lame_parameters, von_mises, von_mises_jacobian
 from .svd3 import svd3
@@ -50,6 +51,10 @@ class DiffMPM:
                  min_singular_value: float = 0.05, contact_margin_cells: float = 0.0):
         self.B, self.N, self.n_grid, self.S = n_envs, n_particles, n_grid, substeps
         self.n_primitives, self.P = n_primitives, max(n_primitives, 1)
+        # claimed from Taichi's CUDA pool before anything is allocated (backend.py): a clear error, not a kernel assert
+        self._claim = backend.claim_device_memory(
+            f"a differentiable simulator of B={n_envs} environments x {n_particles} particles on a {n_grid}^3 grid "
+            f"({substeps} substeps kept)", self.device_bytes(n_envs, n_particles, n_grid, self.P, substeps))
         self.dt, self.dx, self.inv_dx = float(dt), 1.0 / n_grid, float(n_grid)
         self.bound, self.sticky_floor = int(bound), float(ground_friction) >= 99.0
         self.softness, self.min_sigma = float(softness), float(min_singular_value)
@@ -57,7 +62,7 @@ class DiffMPM:
         self.min_node_mass = MIN_NODE_MASS_FRACTION * self.p_mass
         self.stress_scale = -self.dt * self.p_vol * 4.0 * self.inv_dx * self.inv_dx
         self.contact_margin = float(contact_margin_cells) * self.dx
-        self.serial_scatter = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        self.serial_scatter = backend.serial_scatter()  # CPU: plain adds; CUDA: float atomics (not reproducible)
         self.x_lo, self.x_hi = self.bound * self.dx, 1.0 - self.bound * self.dx  # particles stay inside the walls
 
         fb = ti.FieldsBuilder()
@@ -106,6 +111,17 @@ class DiffMPM:
         if self._tree is not None:
             self._tree.destroy()
             self._tree = None
+            backend.release_device_memory(self._claim)
+
+    @staticmethod
+    def device_bytes(B: int, N: int, G: int, P: int, S: int) -> int:
+        """Estimated bytes of the fields (all dense; a field with gradients counts twice)."""
+        G3 = G ** 3
+        floats = ((S + 1) * B * N * 2 * (3 + 3 + 27 + 1)  # x, v, C, F, R, J and their gradients
+                  + S * B * N * (2 * 9 + 21) + B * N * 9  # F_trial (+ grad), U, sig, V; V_warm
+                  + B * G3 * 2 * 7 + (P + 1) * B * G3 * 2 * 3 + (P + 1) * G3  # grids, contact stages, source
+                  + (S + 1) * B * P * 2 * 12 + B * 6 + P * 6)  # primitive poses (+ grad), material, primitives
+        return 4 * floats
 
     # ------------------------------------------------------------------ set-up
     def set_material(self, youngs_modulus, poisson_ratio, yield_stress):

@@ -18,6 +18,7 @@ so the primitive's velocity at a node is exact for rigid motion: (T_{k+1} T_k^{-
 import numpy as np
 import taichi as ti
 
+from . import backend
 from .contact import MIN_NODE_MASS_FRACTION, bspline_weights, gather, primitive_contact, primitive_reach, walls
 from .material import corotated_stress, lame_parameters, von_mises
 from .svd3 import svd3
@@ -37,6 +38,13 @@ class MPMBatch:
                  ground_friction: float = 500.0, softness: float = 666.0, particle_volume: float = 6.1035e-5,
                  min_singular_value: float = 0.05, contact_margin_cells: float = 0.0):
         self.B, self.N, self.n_grid, self.P, self.S = n_envs, n_particles, n_grid, max(n_primitives, 1), substeps
+        # On CUDA every field comes out of Taichi's fixed device pool: claim it first (backend.py), so a batch that
+        # does not fit is a DeviceMemoryError here instead of an assert inside a kernel
+        if n_grid % self.GRID_BLOCK:
+            raise ValueError(f"n_grid must be a multiple of {self.GRID_BLOCK}, got {n_grid}")
+        dense, held = self.device_bytes(n_envs, n_particles, n_grid, self.P, substeps)
+        self._claim = backend.claim_device_memory(
+            f"a simulator of B={n_envs} environments x {n_particles} particles on a {n_grid}^3 grid", dense, held)
         self.n_primitives = n_primitives
         self.dt, self.dx = float(dt), 1.0 / n_grid
         self.inv_dx = float(n_grid)
@@ -50,7 +58,8 @@ class MPMBatch:
         # Grid contact acts on nodes, so dough between a node outside and a node inside a fast primitive lags
         # behind its surface; treating nodes within this margin as touching keeps particles outside.
         self.contact_margin = float(contact_margin_cells) * self.dx
-        self.serial_scatter = ti.lang.impl.current_cfg().arch == ti.x64 or ti.lang.impl.current_cfg().arch == ti.arm64
+        # the CPU scatters serially with plain adds, CUDA in parallel with float atomics (not bit-reproducible)
+        self.serial_scatter = backend.serial_scatter()
 
         fb = ti.FieldsBuilder()
         B, N, G, P = self.B, self.N, n_grid, self.P
@@ -65,10 +74,9 @@ class MPMBatch:
         self.grid_m = ti.field(ti.f32)
         # A sparse grid of 4^3-node blocks: p2g activates only the blocks near particles, so clearing and the
         # grid update cost what the dough occupies, not the whole domain (a 6-15x saving on the CPU).
-        if G % self.GRID_BLOCK:
-            raise ValueError(f"n_grid must be a multiple of {self.GRID_BLOCK}, got {G}")
         # (Taichi 1.7.4 on the CPU corrupts this pointer grid when the env axis is not a power of two --
         # B = 3, 5, 6 gave NaNs -- so the axis is padded; the padding's blocks are never touched.)
+        # On CUDA the blocks come from the device pool in chunks that outlive this batch (device_bytes: `held`).
         B_grid = 1 << max(0, (B - 1).bit_length())
         self.grid_blocks = fb.dense(ti.i, B_grid).pointer(ti.jkl, G // self.GRID_BLOCK)
         self.grid_blocks.dense(ti.jkl, self.GRID_BLOCK).place(self.grid_v, self.grid_m)
@@ -95,6 +103,21 @@ class MPMBatch:
         if self._tree is not None:
             self._tree.destroy()
             self._tree = None
+            backend.release_device_memory(self._claim)
+
+    @classmethod
+    def device_bytes(cls, B: int, N: int, G: int, P: int, S: int) -> tuple[int, int]:
+        """Estimated bytes of Taichi memory of a batch: (dense fields, given back on destroy; pointer-grid blocks
+        with every block active and their element lists, in Taichi's chunks of 16384 blocks and 65536 list
+        entries, which on CUDA stay taken until the process ends)."""
+        f32, B_grid, blocks = 4, 1 << max(0, (B - 1).bit_length()), (G // cls.GRID_BLOCK) ** 3
+        dense = (B * N * (3 + 3 + 4 * 9) * f32  # x, v; C, F, affine, svd_V
+                 + B_grid * blocks * 16  # the pointer cells
+                 + B * 6 * f32 + P * 6 * f32 + (S + 1) * B * P * 12 * f32)  # material, gravity, primitives
+        n_blocks = B_grid * blocks
+        chunks = -(-n_blocks // 16384)
+        held = chunks * 16384 * cls.GRID_BLOCK ** 3 * 4 * f32 + 2 * -(-n_blocks // 65536) * 65536 * 64
+        return dense, held
 
     # ------------------------------------------------------------------ set-up
     def set_gravity(self, g):
@@ -171,7 +194,8 @@ class MPMBatch:
         """Scatter particle momentum and mass to the grid.
 
         On the CPU this loop runs serially: Taichi then turns its atomic adds into plain ones, which is
-        several times faster than two threads contending on atomics. On a GPU it runs in parallel.
+        several times faster than two threads contending on atomics. On CUDA it runs in parallel with float
+        atomic adds (activating pointer blocks atomically too), whose order varies: not bit-reproducible.
         """
         ti.loop_config(serialize=self.serial_scatter)
         for I in range(self.B * self.N):
