@@ -44,7 +44,7 @@ ROOT = Path(__file__).resolve().parent.parent
 STAGES = ("env", "bench", "goals", "dcubed", "tests")
 # nominal deadlines (s), within --total-s: together 540 s, leaving a GPU session's 10-minute command room for the
 # wheel install and the start
-DEADLINES = {"env": 45, "bench": 110, "goals": 75, "dcubed": 170, "tests": 140}
+DEADLINES = {"env": 45, "bench": 150, "goals": 60, "dcubed": 170, "tests": 115}
 # by priority: a file that ends early leaves its share to the later ones
 TEST_FILES = ("test/test_sim_physics.py", "test/test_tasks.py", "test/test_dcubed.py",
               "test/test_sim_gradients.py", "test/test_baselines.py")
@@ -211,8 +211,10 @@ def run_tests(args, out: Path, deadline: float, env: dict) -> dict:
                 if bad is not None:
                     r["failed"].append(f"{case.get('name')}: {(bad.get('message') or '')[:300]}")
             r["passed"] = r["tests"] - r["failures"] - r["errors"] - r["skipped"]
-        except (OSError, ET.ParseError, AttributeError):
-            r["error"] = log_tail(out / "logs" / f"tests_{name}.log", 1500)
+        except (OSError, ET.ParseError, AttributeError):  # cut off (no XML): count pytest's progress dots
+            text = log_tail(out / "logs" / f"tests_{name}.log", 200_000)
+            r.update(progress_counts(text))
+            r["error"] = text[-1500:]
         r["status"] = "timeout" if r["timed_out"] else ("ok" if r["rc"] == 0 else "failed")
         if r["status"] != "ok":
             rec["status"] = "failed"
@@ -221,6 +223,17 @@ def run_tests(args, out: Path, deadline: float, env: dict) -> dict:
     totals = {k: sum(f.get(k, 0) for f in rec["files"].values()) for k in ("tests", "passed", "failures", "errors")}
     rec["totals"] = totals
     return rec
+
+
+PROGRESS_LINE = re.compile(r"^(?:\S+\.py )?([.FEsxX]+)\s*(?:\[\s*\d+%\])?$")
+
+
+def progress_counts(text: str) -> dict:
+    """Passed/failed/errors/skipped so far from `pytest -q`'s progress characters (a run cut off before its XML)."""
+    marks = "".join(m.group(1) for line in text.splitlines() if (m := PROGRESS_LINE.match(line.strip())))
+    n = {"passed": marks.count("."), "failures": marks.count("F"), "errors": marks.count("E"),
+         "skipped": marks.count("s") + marks.count("x") + marks.count("X")}
+    return dict(n, tests=sum(n.values()), cut_off=True)
 
 
 # ----------------------------------------------------------------------------------------------- the report

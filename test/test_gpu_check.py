@@ -103,6 +103,12 @@ def test_bench_rows_are_recovered_from_a_run_that_was_cut_off():
     assert row["particle_substeps_per_s"] == pytest.approx(64 * 10000 * 40 / 0.08)
 
 
+def test_a_test_file_cut_off_is_counted_from_its_progress_marks():
+    log = "$ python -m pytest -q test/test_x.py\n..F.s" + " " * 40 + "[ 40%]\n...E\n"
+    assert gpu_check.progress_counts(log) == {"passed": 6, "failures": 1, "errors": 1, "skipped": 1, "tests": 9,
+                                              "cut_off": True}
+
+
 def test_device_memory_is_claimed_before_a_simulator_allocates(monkeypatch):
     from dcubed_ros.sim import backend
     from dcubed_ros.sim.diff_mpm import DiffMPM
