@@ -10,7 +10,8 @@
 #                                                            # Python 3.12 x86-64 GPU machine without them needs
 #
 # PYTHON (default python3) is the interpreter; DCUBED_SITE (default /tmp/dcubed-gpu-site) the install folder.
-# The whole run is capped at GPU_CHECK_TOTAL_S + 40 s (default 540 + 40) by `timeout`, whatever happens inside.
+# GPU_CHECK_TOTAL_S (default 540) counts from this script's start, the wheel install included; the stages get what
+# is left, and `timeout` caps the whole run 40 s past it whatever happens inside.
 set -u
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python3}
@@ -50,4 +51,5 @@ PY
 fi
 export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"
 TOTAL=${GPU_CHECK_TOTAL_S:-540}
-exec timeout -k 10 $((${TOTAL%.*} + 40)) "$PYTHON" bench/gpu_check.py "$OUT" --total-s "$TOTAL" "$@"
+LEFT=$(( ${TOTAL%.*} - SECONDS ))
+exec timeout -k 10 $(( LEFT + 40 )) "$PYTHON" bench/gpu_check.py "$OUT" --total-s "$LEFT" "$@"
