@@ -27,7 +27,9 @@ quick:
   optim:
     dcubed:
       samples: 8               # B candidates per evaluation
-      eval_steps: 10           # K of the LDM's 200 reverse steps roll out and select: 10 x (8 + 1) - 1 = 89 rollouts
+      eval_steps: 10           # K of the LDM's 200 reverse steps roll out and select: 10 x 8 + 8 means = 88 rollouts
+      start: samples           # first B clean LDM samples, the best re-noised to restart_step (a deviation, measured:
+      restart_step: 100        #   docs/eval/README.md); `start: noise` is the paper's (10 x 9 - 1 = 89 rollouts)
     # baselines get D-Cubed's budget (rollouts); each spends it in whole batches of `samples`
     mppi:
       samples: 30              # the paper's MPPI: 30 samples, a 15-step window receding over the 150 steps
@@ -51,6 +53,8 @@ quick:
     dcubed_raw:                # ablation: the same sampler over a diffusion model of raw actions (no skills)
       samples: 8
       eval_steps: 10
+      start: samples
+      restart_step: 100
     dcubed_strided:            # ablation: the old sampler, K Gaussian jumps between K of the 200 steps
       samples: 8
       eval_steps: 10
@@ -58,6 +62,8 @@ quick:
     dcubed_grad:               # ablation: D-Cubed plus gradient guidance of the sample centre (second half)
       samples: 8
       eval_steps: 10
+      start: samples
+      restart_step: 100
       guidance_scale: 1.0e-4
       guide_fraction: 0.5
     ldm_guidance:              # the skill LDM with classifier guidance through the differentiable simulator

@@ -324,8 +324,8 @@ def test_a_killed_evaluation_takes_its_workers_with_it(tmp_path):
 
 def test_an_evaluation_without_a_budget_gets_the_profiles_dcubed_budget():
     """The documented full-protocol command leaves --budget out: every method then gets D-Cubed's 849 (50
-    evaluations of 16 candidates and a mean, none at step 0)."""
+    evaluations of 16 candidates and a mean, none at step 0); quick starts from 8 clean samples (no mean)."""
     from dcubed_ros.cli import default_budget
 
-    assert default_budget("quick") == 10 * (8 + 1) - 1
+    assert default_budget("quick") == 10 * 8 + 8
     assert default_budget("paper") == 50 * (16 + 1) - 1

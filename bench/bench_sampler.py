@@ -1,0 +1,72 @@
+"""D-Cubed's sampler variants side by side at one budget: the same cells, seeds and skills for each, so the
+normalised improvement of each variant is an A/B (rollouts are the unit of the budget).
+
+    .venv/bin/python bench/bench_sampler.py --cells flip:0,folding:0 --budget 30 \
+        --variants strided,full,samples100 [--samples 8] [--seeds 0] [--checkpoints DIR] [--out rows.jsonl]
+
+Variants: strided (the old sampler: K jumps between K of the 200 steps), full (all 200 steps, evaluations
+spread from step 199, the paper's start), samplesN (all 200 steps, the first evaluation of B clean samples,
+the best re-noised to step N). Each prints one JSON line per run (and appends it to --out).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+from dcubed_ros.optim.dcubed import DCubed, DCubedConfig
+from dcubed_ros.optim.problem import Problem
+from dcubed_ros.skills.pretrained import load_skills
+
+
+def variant(name: str) -> dict:
+    if name == "strided":
+        return {"schedule": "strided"}
+    if name == "full":
+        return {}
+    if name.startswith("samples"):
+        return {"start": "samples", "restart_step": int(name[len("samples"):] or 100)}
+    raise ValueError(f"unknown variant {name!r} (strided, full or samplesN)")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cells", default="flip:0,folding:0", help="task:goal,... (default: flip:0,folding:0)")
+    ap.add_argument("--budget", type=int, default=30)
+    ap.add_argument("--variants", default="strided,full,samples100")
+    ap.add_argument("--samples", type=int, default=8, help="B (default: 8)")
+    ap.add_argument("--seeds", default="0")
+    ap.add_argument("--checkpoints", help="folder of vae.pt and ldm.pt (default: the shipped quick skills)")
+    ap.add_argument("--out", help="append every row to this JSON-lines file too")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    skills = load_skills("quick", args.checkpoints)
+    for cell in args.cells.split(","):
+        task, goal = cell.split(":")
+        prob = Problem(task, int(goal), "quick", n_envs=args.samples, arch="cpu")
+        mean_prob = Problem(task, int(goal), "quick", n_envs=1, arch="cpu")
+        for seed in [int(s) for s in args.seeds.split(",")]:
+            for name in args.variants.split(","):
+                cfg = DCubedConfig(samples=args.samples, seed=seed, **variant(name))
+                cfg.eval_steps = cfg.steps_for_budget(args.budget)
+                start = time.perf_counter()
+                res = DCubed(skills, prob, mean_prob, cfg).run()
+                final = mean_prob.rollout(res.actions[None])[0]
+                row = {"task": task, "goal": int(goal), "seed": seed, "variant": name, "B": args.samples,
+                       "K": cfg.eval_steps, "budget": args.budget, "rollouts": res.evaluations,
+                       "improvement": float(mean_prob.improvement(final)), "in_loop_cost": res.cost,
+                       "first_batch_best": res.history[0].batch_best, "wall_s": time.perf_counter() - start,
+                       "checkpoints": args.checkpoints or "shipped"}
+                print(json.dumps(row), flush=True)
+                if args.out:
+                    with open(args.out, "a") as f:
+                        f.write(json.dumps(row) + "\n")
+        prob.close()
+        mean_prob.close()
+
+
+if __name__ == "__main__":
+    main()
