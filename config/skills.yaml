@@ -10,7 +10,11 @@ common:
   trajectory_steps: 150        # T: env steps of one skill trajectory -> T / H = 15 latents
   action_dim: 22               # one hand: 16 joint deltas + 3 base translation + 3 base rotation
   data:
-    source: synthetic          # synthetic generator (dcubed_ros/skills/play_data.py) unless --data is given
+    # The play dataset is data, as in the paper (recorded once): a shipped file, read by training. It was made
+    # by the synthetic generator (dcubed_ros/skills/play_data.py) with the settings below:
+    #   dcubed play generate --steps 50000 --seed 0 --episode-steps 1000 --out dcubed_ros/data/play/play.npz
+    # Regenerating it on another CPU can differ in the last bits (numpy's SIMD dispatch), hence a file.
+    file: play/play.npz          # relative to dcubed_ros/data; `--data` given to training replaces it
     steps: 50000               # about the paper's 20 minutes of play (~50K data points)
     episode_steps: 1000        # the generator writes episodes of this length
     seed: 0

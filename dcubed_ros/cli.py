@@ -272,6 +272,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_arguments(p)
     p.set_defaults(func=run_args)
 
+    from .skills import play_cli
+
+    p = sub.add_parser("play", help="make the play dataset file (the skills' training data) or describe one",
+                       description=play_cli.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    play_cli.add_arguments(p)
+    p.set_defaults(func=play_cli.run_args)
+
     p = sub.add_parser("demo", help="the main job: plan, execute on the simulated hand, record",
                        description=cmd_demo.__doc__)
     p.add_argument("--task", default="folding", help="task name (default: folding)")
@@ -302,7 +309,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="evaluate methods x tasks x goals x seeds (resumable, JSON lines, table, report)",
                        description=cmd_eval.__doc__)
     p.add_argument("--methods", default="dcubed", help="comma-separated methods (default: dcubed): dcubed, its ablations "
-                   "dcubed_raw (no skills) and dcubed_grad (extra gradient guidance), and the baselines mppi, "
+                   "dcubed_raw (no skills), dcubed_grad (extra gradient guidance) and dcubed_strided (the old "
+                   "strided sampler), and the baselines mppi, "
                    "skill_mppi, diffusion_es, ldm_guidance, grad_opt; hold_still is the reference of no motion "
                    "(what the dough does by itself, one rollout)")
     p.add_argument("--tasks", default="all", help="comma-separated tasks or 'all' (default)")
@@ -310,7 +318,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", default="0,1", help="seeds (default: 0,1)")
     p.add_argument("--budget", type=int, default=0,
                    help="simulator rollouts per run, equal for every method (default 0: D-Cubed's budget in the "
-                        "profile, reverse_steps x (samples + 1): quick 10 x (8 + 1) = 90, paper 50 x (16 + 1) = 850)")
+                        "profile, eval_steps x samples plus one per mean rolled out (none for clean latents): "
+                        "quick 10 x 8 + 8 = 88, paper 50 x 17 - 1 = 849)")
     p.add_argument("--samples", type=int, default=0,
                    help="candidates per batch for every method (0 = each method's profile default)")
     p.add_argument("--workers", type=int, default=1,

@@ -103,9 +103,10 @@ def test_dcubed_runs_over_raw_actions():
         seen = []
         res = DCubed(raw, prob, mean_prob, DCubedConfig(samples=2, eval_steps=2, seed=1)).run(progress=seen.append)
         assert res.actions.shape == (150, 16) and np.abs(res.actions).max() <= 1.0  # flip: fixed base, 16 joints
-        assert res.evaluations == 2 * (2 + 1) == seen[-1].evaluations
-        assert np.isfinite(res.cost) and res.cost <= min(min(r.batch_best, r.current_cost) for r in seen)
-        assert mean_prob.evaluate(res.actions[None])[0] == pytest.approx(res.cost, rel=1e-6)
+        assert res.evaluations == 2 * (2 + 1) - 1 == seen[-1].evaluations  # no mean rolled out at step 0
+        assert np.isfinite(res.cost) and res.cost <= min(np.nanmin([r.batch_best, r.current_cost]) for r in seen)
+        # scored in the batch of B, decoded there with batch-size-dependent kernels: equal to float noise
+        assert mean_prob.evaluate(res.actions[None])[0] == pytest.approx(res.cost, rel=1e-4)
     finally:
         prob.close()
         mean_prob.close()

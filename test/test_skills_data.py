@@ -6,13 +6,31 @@ from dcubed_ros.config import profile
 from dcubed_ros.hand import JOINT_NAMES, LOWER, UPPER, fingertip_positions
 from dcubed_ros.skills.mcap_import import McapImportError, import_mcap, write_joint_state_log
 from dcubed_ros.skills.play_data import PINCH, PlayData, generate, integrate_joints, pinch_gap
+from dcubed_ros.skills.settings import shipped_play_path, skills_profile
+from dcubed_ros.skills.train import load_play_data
 
 DELTA = profile("quick")["action"]["joint_delta_rad"]
 
 
 @pytest.fixture(scope="module")
 def full():
-    return generate()  # the training dataset: 50K steps, seed 0 (~1 s)
+    return generate()  # the generator's training dataset: 50K steps, seed 0 (~1 s)
+
+
+def test_the_shipped_play_data_is_what_the_generator_makes(full):
+    """Training reads the shipped file (skills.yaml `data.file`), and the checkpoints record its hash. On
+    another CPU the generator's floats can differ in their last bits (numpy picks SIMD kernels at run time:
+    an AVX-512 machine made another hash than this one), so the regenerated data is compared with a tolerance:
+    1e-5 action units is ~100 times float32 rounding amplified by 1 / joint_delta (38), and any real change
+    of the motion (another target, speed or seed) moves actions by more than 1e-2."""
+    cfg = skills_profile("quick")
+    shipped = load_play_data(cfg)
+    assert shipped_play_path(cfg).stat().st_size < 5e6
+    assert shipped.info["source"] == "synthetic" and shipped.info["seed"] == cfg["data"]["seed"] == 0
+    assert shipped.n_steps == cfg["data"]["steps"] and shipped.n_episodes == 50
+    np.testing.assert_array_equal(shipped.starts, full.starts)
+    np.testing.assert_allclose(shipped.actions, full.actions, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(shipped.q0, full.q0, rtol=0, atol=1e-9)
 
 
 def test_shapes_and_action_bounds(full):

@@ -331,5 +331,5 @@ def generate(steps: int = 50000, seed: int = 0, episode_steps: int = 1000, profi
     starts = np.concatenate([[0], np.cumsum(lengths)])
     info = {"source": "synthetic", "seed": seed, "steps": steps, "episode_steps": episode_steps,
             "joint_delta_rad": act["joint_delta_rad"], "base_translation": act["base_translation"],
-            "base_rotation_rad": act["base_rotation_rad"]}
+            "base_rotation_rad": act["base_rotation_rad"], "generator": "play_data.generate"}
     return PlayData(np.concatenate(acts), starts, np.array(q0), info)

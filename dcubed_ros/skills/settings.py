@@ -5,7 +5,8 @@ from pathlib import Path
 
 from ..config import PROFILES, deep_update, load_yaml
 
-CHECKPOINT_ROOT = Path(__file__).resolve().parent.parent / "data" / "checkpoints"
+DATA_ROOT = Path(__file__).resolve().parent.parent / "data"
+CHECKPOINT_ROOT = DATA_ROOT / "checkpoints"
 
 
 def skills_profile(name: str) -> dict:
@@ -21,3 +22,8 @@ def skills_profile(name: str) -> dict:
 def shipped_dir(profile: str) -> Path:
     """The package's own checkpoints for a profile (dcubed_ros/data/checkpoints/<profile>)."""
     return CHECKPOINT_ROOT / profile
+
+
+def shipped_play_path(cfg: dict) -> Path:
+    """The package's play data file named by a skills profile's `data.file` (relative to dcubed_ros/data)."""
+    return DATA_ROOT / cfg["data"]["file"]

@@ -29,18 +29,18 @@ import torch
 
 from . import checkpoint as ckpt
 from .ldm import LatentDiffusion, LDMConfig
-from .play_data import PlayData, generate
+from .play_data import PlayData
 from .raw_diffusion import action_stats, build_raw_ldm, set_action_stats, to_tokens
-from .settings import skills_profile
+from .settings import shipped_play_path, skills_profile
 from .vae import SkillVAE, VAEConfig
 
 
 # ---------------------------------------------------------------------------------------------- data
 def load_play_data(cfg: dict, paths: list[str] | None = None) -> PlayData:
-    """The play dataset for training: `paths` (.npz / .mcap) if given, else the synthetic generator."""
+    """The play dataset for training: `paths` (.npz / .mcap) if given, else the shipped play data file
+    (config/skills.yaml `data.file`; `dcubed play generate` makes it)."""
     if not paths:
-        d = cfg["data"]
-        return generate(steps=d["steps"], seed=d["seed"], episode_steps=d["episode_steps"], profile=cfg["profile"])
+        return PlayData.load(shipped_play_path(cfg))
     parts = []
     for p in paths:
         if str(p).endswith(".mcap"):
