@@ -55,7 +55,8 @@ def test_dcubed_returns_the_best_trajectory_it_evaluated(setup):
     assert all(b1 <= b0 for b0, b1 in zip(best, best[1:])) and res.cost == best[-1]
     # the returned actions reproduce their recorded cost (the CPU simulator is deterministic) and no step's
     # candidates or mean did better
-    assert mean_prob.evaluate(res.actions[None])[0] == pytest.approx(res.cost, rel=1e-4)  # batch-size-dependent decoding: float noise
+    # scored in the batch of B, decoded there with batch-size-dependent kernels: equal to float noise
+    assert mean_prob.evaluate(res.actions[None])[0] == pytest.approx(res.cost, rel=1e-4)
     assert res.cost <= min(np.nanmin([r.batch_best, r.current_cost]) for r in seen)
 
 
