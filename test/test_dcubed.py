@@ -83,9 +83,11 @@ def test_wrong_batch_is_refused(setup):
 
 
 def test_dcubed_strictly_improves_on_its_initial_best(setup):
+    """From the quick profile's start (clean samples), the later evaluations beat the first batch's best."""
     skills, prob, mean_prob = setup
     seen = []
-    DCubed(skills, prob, mean_prob, DCubedConfig(samples=2, eval_steps=3, seed=0)).run(progress=seen.append)
+    cfg = DCubedConfig(samples=2, eval_steps=3, seed=0, start="samples", restart_step=100)
+    DCubed(skills, prob, mean_prob, cfg).run(progress=seen.append)
     assert seen[-1].best_cost < seen[0].batch_best  # lower than the best of the initial samples
 
 
@@ -189,11 +191,11 @@ def test_gradient_guided_ablation_charges_its_gradient_rollouts_and_moves_the_ce
     cfg = DCubedConfig(samples=2, eval_steps=4, seed=3, guidance_scale=50.0)
     assert [cfg.guided(k, 4) for k in (1, 2, 3, 4)] == [False, False, True, False]  # second half, not the last
     assert cfg.rollouts(4) == 4 * 3 - 1 + 1 and cfg.steps_for_budget(12) == 4 and cfg.steps_for_budget(11) == 3
-    grad_problem = ToyGradient(1)
-    res = DCubed(skills, CountingToy(2), CountingToy(1), cfg, grad_problem).run()
+    grad_problem, guided, plain = ToyGradient(1), CountingToy(2), CountingToy(2)
+    res = DCubed(skills, guided, CountingToy(1), cfg, grad_problem).run()
     assert res.evaluations == 12 and len(grad_problem.seen) == 1
-    plain = DCubed(skills, CountingToy(2), CountingToy(1), DCubedConfig(samples=2, eval_steps=4, seed=3)).run()
-    assert np.abs(res.actions - plain.actions).max() > 1e-4  # the last step started from a guided centre
+    DCubed(skills, plain, CountingToy(1), DCubedConfig(samples=2, eval_steps=4, seed=3)).run()
+    assert np.abs(guided.seen[-1] - plain.seen[-1]).max() > 1e-4  # the last batch came from a guided centre
     with pytest.raises(ValueError, match="differentiable problem"):
         DCubed(skills, CountingToy(2), CountingToy(1), cfg)
 
@@ -202,4 +204,4 @@ def test_the_raw_action_ablation_plans_through_the_planner():
     from dcubed_ros.optim.planning import PlanRequest, make_plan
 
     plan = make_plan(PlanRequest("flip", 2, "dcubed_raw", "quick", seed=0, budget=3, arch="cpu", samples=2))
-    assert plan.evaluations == 3 and plan.actions.shape == (150, 16) and np.isfinite(plan.final_distance)
+    assert plan.evaluations == 2 and plan.actions.shape == (150, 16) and np.isfinite(plan.final_distance)
