@@ -225,6 +225,16 @@ def _drive(graph: Graph, req, t0: float, deadline_s: float, path_tolerance: floa
             if time.monotonic() > until:
                 raise Failure(stage, late, late_log)
 
+    def call(client, goal, until: float, late: str, late_log: Path, refused: str, feedback=None):
+        """Send an action goal and wait, watching everything, for its result; raises Failure if it is refused."""
+        sent = client.send_goal_async(goal, feedback_callback=feedback)
+        wait(sent.done, until, late, late_log)
+        if not sent.result().accepted:
+            raise Failure(stage, refused, late_log)
+        result = sent.result().get_result_async()
+        wait(result.done, until, late, late_log)
+        return result.result().result
+
     plan_until = t0 + deadline_s
     late_plan = (f"no trajectory within {deadline_s:.0f} s of the start (the deadline for {req.method} on "
                  f"{req.task} goal {req.goal_index}; dcubed demo --plan-timeout sets another)")
@@ -245,13 +255,8 @@ def _drive(graph: Graph, req, t0: float, deadline_s: float, path_tolerance: floa
 
         goal = Plan.Goal(task=req.task, goal_index=req.goal_index, method=req.method, profile=req.profile,
                          seed=req.seed, budget=req.budget)
-        sent = planner.send_goal_async(goal, feedback_callback=on_feedback)
-        wait(sent.done, plan_until, late_plan, planner_log)
-        if not sent.result().accepted:
-            raise Failure(stage, "the planner rejected the goal (its log says why)", planner_log)
-        result = sent.result().get_result_async()
-        wait(result.done, plan_until, late_plan, planner_log)
-        plan = result.result().result
+        plan = call(planner, goal, plan_until, late_plan, planner_log,
+                    "the planner rejected the goal (its log says why)", on_feedback)
         if not plan.success:
             raise Failure(stage, f"the plan failed: {plan.message}", planner_log)
         traj = plan.trajectory
@@ -262,15 +267,10 @@ def _drive(graph: Graph, req, t0: float, deadline_s: float, path_tolerance: floa
         traj.header.stamp.sec, traj.header.stamp.nanosec = 0, 0  # start now, however long the plan took
         end = traj.points[-1].time_from_start if traj.points else None
         duration = end.sec + 1e-9 * end.nanosec if end else 0.0
-        sent = driver.send_goal_async(ExecuteTrajectory.Goal(trajectory=traj, path_tolerance=float(path_tolerance)))
         until = time.monotonic() + duration + 60.0
         late = f"the execution of a {duration:.1f} s trajectory did not end within {duration + 60:.0f} s"
-        wait(sent.done, until, late, driver_log)
-        if not sent.result().accepted:
-            raise Failure(stage, "the driver rejected the trajectory (its log says why)", driver_log)
-        result = sent.result().get_result_async()
-        wait(result.done, until, late, driver_log)
-        res = result.result().result
+        res = call(driver, ExecuteTrajectory.Goal(trajectory=traj, path_tolerance=float(path_tolerance)), until,
+                   late, driver_log, "the driver rejected the trajectory (its log says why)")
         execution = {"error_code": int(res.error_code), "error_string": res.error_string}
         if res.error_code != 0:
             name = next((n for n in RESULT_CODES if getattr(ExecuteTrajectory.Result, n) == res.error_code), "?")
