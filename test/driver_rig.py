@@ -145,3 +145,13 @@ class Driver:
         self.log.close()
 
 
+
+
+def serving(d: Driver):
+    """A fixture body: start the driver, wait for its action server, hand it over, close it whatever happens."""
+    try:
+        d.start()
+        assert d.spin_until(lambda: d.action.server_is_ready(), 30.0), d.output()
+        yield d
+    finally:
+        d.close()

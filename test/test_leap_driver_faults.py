@@ -20,7 +20,7 @@ import pytest
 from dcubed_ros.bus import control_table as ct
 from dcubed_ros.hand import conversions
 
-from driver_rig import Driver, q_of, trajectory
+from driver_rig import Driver, q_of, serving, trajectory
 
 RECOVERY_BOUND_S = 2.0    # the bound, from the bus answering again to streaming
 MAX_LOG_LINES = 6         # per fault, whatever its length
@@ -30,13 +30,7 @@ STILL_RAD = 0.01          # "nothing moves": every motor within this of where it
 @pytest.fixture(scope="module")
 def driver(tmp_path_factory):
     link = str(tmp_path_factory.mktemp("udev") / "leap_hand")
-    d = Driver(link=link)
-    try:
-        d.start()
-        assert d.spin_until(lambda: d.action.server_is_ready(), 30.0), d.output()
-        yield d
-    finally:
-        d.close()
+    yield from serving(Driver(link=link))
 
 
 def bus_status(d):

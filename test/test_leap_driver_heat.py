@@ -17,7 +17,7 @@ from dcubed_ros.bus import control_table as ct
 from dcubed_ros.bus.sim_bus import SimBus
 from dcubed_ros.hand import JOINT_NAMES, conversions
 
-from driver_rig import Driver
+from driver_rig import Driver, serving
 
 HEAT_TIME_SCALE = 30.0
 GRASP = (1, 5, 9)        # index, middle, ring MCP forward
@@ -26,14 +26,9 @@ CAP, DERATED = 550, 450  # mA
 
 @pytest.fixture(scope="module")
 def driver():
-    d = Driver(bus=SimBus(), params=[f"current_limit_ma:={CAP}", f"temperature_derate_current_ma:={DERATED}",
-                                     "temperature_poll_hz:=5.0"])
-    try:
-        d.start()
-        assert d.spin_until(lambda: d.action.server_is_ready(), 30.0), d.output()
-        yield d
-    finally:
-        d.close()
+    yield from serving(Driver(bus=SimBus(), params=[f"current_limit_ma:={CAP}",
+                                                    f"temperature_derate_current_ma:={DERATED}",
+                                                    "temperature_poll_hz:=5.0"]))
 
 
 def temperature_diag(d):
