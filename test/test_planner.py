@@ -103,10 +103,15 @@ def test_plan_goals_that_cannot_run_are_rejected_at_goal_time_with_the_demo_mess
                           budget=goal.budget, samples=-1)
         with pytest.raises(InvalidRequest) as e:
             check_request(req)
-        t0 = time.monotonic()
-        future = client.send_goal_async(goal)
-        assert spin_until(future.done, timeout=10)
-        assert not future.result().accepted and time.monotonic() - t0 < 3
+        # A response can be lost while the planner has not yet discovered this client's response reader
+        # (the client sees the server first; under CPU load the other direction lags): a rejected goal is
+        # idempotent, so send it again then.
+        for _ in range(3):
+            future = client.send_goal_async(goal)
+            if spin_until(future.done, timeout=10):
+                break
+        assert future.done(), f"no goal response to {goal} in 3 tries:\n{child.output()}"
+        assert not future.result().accepted
         # rclpy's goal response has no text: the planner's log has the message `dcubed demo` prints
         _wait_output(child, re.escape(f"Plan goal rejected: {e.value}"), timeout=5)
     assert "planning in process" not in child.output()

@@ -16,14 +16,18 @@ for p in "$@"; do
   fi
 done
 failed=()
+times=()
 start=$(date +%s)
 for f in "${files[@]}"; do
+  t0=$(date +%s)
   "$python" -m pytest -q "${args[@]}" "$f"
   rc=$?
+  times+=("$(( $(date +%s) - t0 )) s  $f")
   if [ "$rc" -ne 0 ] && [ "$rc" -ne 5 ]; then  # 5: no test selected in this file (e.g. by -k)
     failed+=("$f (exit $rc)")
   fi
 done
-echo "== ${#files[@]} test files in $(( $(date +%s) - start )) s; ${#failed[@]} failed"
+echo "== ${#files[@]} test files in $(( $(date +%s) - start )) s; ${#failed[@]} failed; the slowest:"
+printf '%s\n' "${times[@]}" | sort -rn | head -8 | sed 's/^/   /'
 for f in "${failed[@]}"; do echo "FAILED: $f"; done
 [ "${#failed[@]}" -eq 0 ]
