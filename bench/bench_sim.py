@@ -5,13 +5,24 @@ env step and particle-substeps/s with the hand colliding with the dough, and the
 rollout over eight B=1 rollouts. Figures, not pass/fail.
 
     .venv/bin/python bench/bench_sim.py [--arch cpu|cuda] [--profiles quick,paper] [--batches 1,8,32]
+    .venv/bin/python bench/bench_sim.py --compare c314d64 [--rounds 3] [--profiles quick --batches 8]
+
+`--compare REV` times the simulator of commit REV (checked out in a temporary git worktree) and this tree's
+alternately, each run in a fresh process (ABBA order over the rounds), and prints the ratio of the medians:
+this machine's absolute timings drift from minute to minute, a ratio measured side by side does not.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -37,7 +48,11 @@ def main():
     ap.add_argument("--batches", default="1,8,32")
     ap.add_argument("--steps", type=int, default=0, help="timed env steps per run (default: by profile)")
     ap.add_argument("--json", help="also write the figures to this JSON file")
+    ap.add_argument("--compare", metavar="REV", help="time commit REV's simulator against this tree's, alternately")
+    ap.add_argument("--rounds", type=int, default=3, help="with --compare: runs of each tree (default 3)")
     args = ap.parse_args()
+    if args.compare:
+        return compare(args)
     batches = [int(b) for b in args.batches.split(",")]
     results = []
     for profile in args.profiles.split(","):
@@ -71,6 +86,48 @@ def main():
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)
+
+
+def run_tree(tree: Path, args, out: Path) -> list[dict]:
+    """bench_sim.py of `tree` in a fresh process importing that tree's package and config; its JSON rows."""
+    env = dict(os.environ, PYTHONPATH=str(tree), DCUBED_CONFIG_DIR=str(tree / "config"))
+    cmd = [sys.executable, str(tree / "bench" / "bench_sim.py"), "--arch", args.arch, "--profiles", args.profiles,
+           "--batches", args.batches, "--json", str(out)] + (["--steps", str(args.steps)] if args.steps else [])
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+    return [r for r in json.loads(out.read_text()) if "B" in r]
+
+
+def compare(args):
+    here = Path(__file__).resolve().parent.parent
+    rev = subprocess.run(["git", "-C", str(here), "rev-parse", "--short", args.compare], check=True,
+                         capture_output=True, text=True).stdout.strip()
+    with tempfile.TemporaryDirectory(prefix="bench-sim-") as tmp:
+        old = Path(tmp) / rev
+        subprocess.run(["git", "-C", str(here), "worktree", "add", "--detach", str(old), rev], check=True,
+                       capture_output=True)
+        try:
+            times: dict[tuple, dict[str, list[float]]] = {}
+            trees = [("old", old), ("new", here)]
+            for r in range(args.rounds):
+                for label, tree in trees if r % 2 == 0 else trees[::-1]:  # ABBA: drift hits both alike
+                    for row in run_tree(tree, args, Path(tmp) / "rows.json"):
+                        cell = times.setdefault((row["profile"], row["B"]), {"old": [], "new": []})
+                        cell[label].append(row["s_per_env_step"])
+                        cell.setdefault(label + "_row", row)
+                    print(f"round {r + 1}/{args.rounds}: {label} ({rev if label == 'old' else 'this tree'}) done",
+                          flush=True)
+        finally:
+            subprocess.run(["git", "-C", str(here), "worktree", "remove", "--force", str(old)], check=False)
+    print(f"\n{rev} (old) against this tree (new), medians of {args.rounds} alternated runs each:")
+    print("| profile | B | substeps old / new | ms per env step old | new | speed-up | "
+          "M particle-substeps/s old | new |")
+    print("|---|---|---|---|---|---|---|---|")
+    for (profile, B), cell in times.items():
+        o, n = statistics.median(cell["old"]), statistics.median(cell["new"])
+        ro, rn = cell["old_row"], cell["new_row"]
+        rate = lambda row, sec: B * row["particles"] * row["substeps"] / sec / 1e6  # noqa: E731
+        print(f"| {profile} | {B} | {ro['substeps']} / {rn['substeps']} | {o * 1e3:.1f} | {n * 1e3:.1f} | "
+              f"{o / n:.2f}x | {rate(ro, o):.2f} | {rate(rn, n):.2f} |")
 
 
 if __name__ == "__main__":

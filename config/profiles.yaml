@@ -5,6 +5,7 @@
 
 common:
   sim:
+    env_step_s: 2.0e-3         # simulated time of one env step (dt x substeps), whatever the substeps
     gravity_scale: 30.0        # DexDeform and PlasticineLab multiply the configured gravity by 30
     ground_friction: 500.0     # >= 99 means a sticky floor, as in every DexDeform task
     softness: 666.0            # contact softness of the hand primitives (DexDeform)
@@ -80,8 +81,12 @@ quick:
   sim:
     n_grid: 48                 # fingers (radius 0.022 at hand scale 2) stay ~2 cells thick
     bound: 3                   # wall thickness in grid cells (slip walls, sticky floor); floor at 3/48
-    dt: 1.0e-4
-    substeps: 20
+    # Substeps sized by the material (sim/simulator.py substeps_and_dt): the fewest per env step with the elastic
+    # wave crossing at most `courant` of a cell per substep: 13 for E = 4000, 41 for E = 40000
+    courant: 0.5
+    # The hand's soft contact blends a node's velocity toward the hand's once per substep; it keeps the grip it
+    # had per substep of this length (the quick profile's dt before substeps were sized by the material)
+    contact_dt: 1.0e-4
     particles: 2000            # per 10k-particle object of the paper profile (tasks scale by this)
 
 paper:

@@ -71,6 +71,27 @@ def test_mass_is_conserved_on_the_grid(fresh):
     assert x.min() >= lo - 1e-6 and x.max() <= hi + 1e-6
 
 
+def test_substeps_are_sized_by_the_material_and_keep_the_env_step():
+    """Quick profile: the fewest substeps per 2 ms env step with the dough's elastic wave crossing at most half a
+    cell per substep; the paper profile keeps DexDeform's fixed dt."""
+    from dcubed_ros import config
+    from dcubed_ros.sim.material import lame_parameters
+    from dcubed_ros.sim.simulator import substeps_and_dt
+
+    quick = config.profile("quick")["sim"]
+    counts = {}
+    for E in (4000.0, 40000.0):
+        scene = Scene(particles=np.zeros((1, 3)), youngs_modulus=E, poisson_ratio=0.2)
+        S, dt = substeps_and_dt(quick, scene)
+        mu, lam = lame_parameters(E, 0.2)
+        courant = lambda step: np.sqrt(lam + 2 * mu) * step * quick["n_grid"]  # noqa: E731
+        assert S * dt == pytest.approx(2e-3)
+        assert courant(dt) <= 0.5 < courant(2e-3 / (S - 1))  # within the bound, and one substep fewer is not
+        counts[E] = S
+    assert counts == {4000.0: 13, 40000.0: 41}
+    assert substeps_and_dt(config.profile("paper")["sim"], scene) == (40, 5e-5)
+
+
 def test_resting_slab_settles_and_stays_put(fresh):
     sim = fresh
     state = sim.get_state()
@@ -80,7 +101,7 @@ def test_resting_slab_settles_and_stays_put(fresh):
     idle = np.zeros((sim.B, 20, sim.action_dim))
     sim.rollout(idle)  # settle (the sampled slab relaxes a little onto the floor)
     settled = sim.particles()[0]
-    for _ in range(5):  # 100 more env steps = 2000 more substeps
+    for _ in range(5):  # 100 more env steps (1300 substeps)
         sim.rollout(idle)
     x = sim.particles()[0]
     v = sim.mpm.v.to_numpy()[0]
@@ -220,3 +241,29 @@ def test_jacobi_svd_matches_numpy(sim):
     U, s, Vt = np.linalg.svd(F.astype(np.float64))
     np.testing.assert_allclose(rot.to_numpy(), U @ Vt, atol=2e-4)
     np.testing.assert_allclose(np.sort(sig.to_numpy(), 1), np.sort(s, 1), rtol=2e-5)
+
+
+def test_the_hands_grip_is_a_rate_not_a_per_substep_factor(sim):
+    """A node approaching a resting box inside its soft layer keeps (1 - influence) of its velocity per
+    reference substep: two substeps of half the length (blend_power 0.5) leave what one full one does, so the
+    substep count does not change how hard the hand holds the dough."""
+    from dcubed_ros.sim.contact import primitive_contact
+
+    softness, depth = 666.0, 0.002  # influence exp(-666 * 0.002) = 0.26
+    out = ti.Vector.field(3, ti.f32, 3)
+
+    @ti.kernel
+    def run():
+        R, t, size = ti.Matrix.identity(ti.f32, 3), ti.Vector([0.0, 0.0, 0.0]), ti.Vector([0.1, 0.1, 0.1])
+        xg = ti.Vector([0.0, 0.1 + depth, 0.0])  # above the box's top face
+        v = ti.Vector([0.0, -1.0, 0.0])  # straight down into it
+        out[0] = primitive_contact(v, xg, R, t, R, t, 1, size, 0.0, softness, 0.0, 1e-4, 1.0)
+        half = primitive_contact(v, xg, R, t, R, t, 1, size, 0.0, softness, 0.0, 5e-5, 0.5)
+        out[1] = primitive_contact(half, xg, R, t, R, t, 1, size, 0.0, softness, 0.0, 5e-5, 0.5)
+        out[2] = half
+
+    run()
+    one, two, half = out.to_numpy()
+    keep = 1.0 - np.exp(-softness * depth)
+    assert one[1] == pytest.approx(-keep, rel=1e-5)
+    assert two[1] == pytest.approx(one[1], rel=1e-5) and half[1] == pytest.approx(-np.sqrt(keep), rel=1e-5)

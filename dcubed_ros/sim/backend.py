@@ -2,19 +2,18 @@
 
 What differs on CUDA, in one place (the simulators ask here instead of testing the arch themselves):
 
-* **Scatter** (`serial_scatter`): p2g adds every particle's momentum to 27 grid nodes. On the CPU that loop
-  runs serially (Taichi turns the atomic adds into plain ones, faster than two threads contending); on CUDA
-  it runs in parallel with float atomic adds, so the order of the sums, and the last bits of the grid, vary
+* **Scatter** (`serial_scatter`): p2g adds every particle's momentum to 27 grid nodes. On the CPU each
+  environment's particles run serially with plain adds (mpm.py shares the environments out between threads;
+  the differentiable diff_mpm.py runs the whole loop serially), faster than threads contending on atomics;
+  on CUDA every particle runs in parallel with float atomic adds, so the order of the sums, and the last bits of the grid, vary
   from run to run: CUDA results are not bit-reproducible (the CPU's are). Any other Taichi arch is refused.
 * **Device memory** (`claim_device_memory`): on CUDA, Taichi 1.7.4 takes one buffer of device memory at
-  `ti.init` (`device_memory_GB`, 1 GB unless told) and carves every field, every block of the simulators'
-  pointer grid and its own lists out of it; running out is a device-side assert in the middle of a kernel
+  `ti.init` (`device_memory_GB`, 1 GB unless told) and carves every field and its own lists out of it; running out is a device-side assert in the middle of a kernel
   ("Out of CUDA pre-allocated memory"). So the pool is sized here (`DCUBED_CUDA_MEMORY_GB`, default
   `CUDA_POOL_GB_DEFAULT`, at most 90% of the card) and every simulator claims its estimated need before it
   allocates: too little raises DeviceMemoryError naming B, the sizes and the setting, before any kernel runs.
-* **Pointer grid** (mpm.py): its blocks come from per-field node allocators in that pool, in chunks of
-  16384 blocks, which Taichi 1.7.4 does not give back when a simulator is destroyed: a process that builds
-  many simulators keeps each one's pointer-grid share (`held` below) until it exits.
+* **Held memory**: a claim can say that part of it stays taken until the process ends (`held`; Taichi's
+  pointer SNodes keep their block chunks so). The simulators' grids are dense now, so they hold none.
 """
 from __future__ import annotations
 
@@ -26,7 +25,7 @@ _ARCH: str | None = None
 CUDA_POOL_GB_DEFAULT = 8.0  # fits the paper profile's B = 64 batch and a B = 16 differentiable one
 _POOL_BYTES: int | None = None  # Taichi's CUDA pool of this process (None on the CPU: host memory grows)
 _LIVE: dict[int, int] = {}  # claim id -> bytes given back when that simulator is destroyed
-_HELD = 0  # bytes kept until the process ends (pointer-grid chunks)
+_HELD = 0  # bytes kept until the process ends (e.g. a pointer SNode's chunks)
 _NEXT_CLAIM = 0
 POOL_OVERHEAD_BYTES = 64 << 20  # Taichi's own share of the pool (runtime, random states, element lists)
 
@@ -136,7 +135,7 @@ def check_device_memory(what: str, need: int, pool: int | None, in_use: int) -> 
 
 def claim_device_memory(what: str, freed_on_destroy: int, held: int = 0) -> int:
     """Claim a simulator's device memory before it allocates: `freed_on_destroy` bytes (its dense fields) come
-    back with `release_device_memory`, `held` bytes (pointer-grid chunks) stay taken until the process ends.
+    back with `release_device_memory`, `held` bytes (a pointer SNode's chunks) stay taken until the process ends.
     Returns a claim id. On the CPU this is bookkeeping only."""
     global _HELD, _NEXT_CLAIM
     check_device_memory(what, freed_on_destroy + held, _POOL_BYTES, _HELD + sum(_LIVE.values()))

@@ -57,16 +57,22 @@ def primitive_sdf(kind, size, q):
 
 
 @ti.func
-def primitive_contact(v, xg, R0, t0, R1, t1, kind, size, mu, softness, margin, dt):
+def primitive_contact(v, xg, R0, t0, R1, t1, kind, size, mu, softness, margin, dt, blend_power: ti.template()):
     """Velocity v of the node at xg after contact with one primitive moving from pose (R0, t0) to (R1, t1)
     during the substep: its velocity relative to the primitive loses the inward normal part and, by Coulomb
-    friction mu, some tangential part, blended by the soft influence exp(-softness * sdf)."""
+    friction mu, some tangential part, blended by the soft influence exp(-softness * sdf).
+
+    The blend acts once per substep, so it is a rate: a node keeps (1 - influence) of its own velocity per
+    reference substep, (1 - influence)^blend_power per substep of blend_power reference substeps (`contact_dt`,
+    config/profiles.yaml). That keeps the hand's grip on the dough the same whatever the substep count."""
     q = R0.transpose() @ (xg - t0)
     d, n_local = primitive_sdf(kind, size, q)
     d -= margin  # nodes this close already move with the surface (see MPMBatch.__init__)
     influence = ti.min(ti.exp(-d * softness), 1.0)
     out = v
     if d <= 0 or influence > 0.1:
+        if ti.static(blend_power != 1.0):
+            influence = 1.0 - ti.exp(blend_power * ti.log(ti.max(1.0 - influence, 1e-12)))
         bv = (R1 @ q + t1 - xg) / dt  # the primitive's velocity at the node, exact for rigid motion
         normal = R0 @ n_local
         rel = v - bv

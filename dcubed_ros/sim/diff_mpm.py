@@ -48,7 +48,8 @@ class DiffMPM:
     def __init__(self, n_envs: int, n_particles: int, n_grid: int, n_primitives: int, substeps: int, dt: float,
                  gravity=(0.0, -10.0, 0.0), gravity_scale: float = 30.0, bound: int = 3,
                  ground_friction: float = 500.0, softness: float = 666.0, particle_volume: float = 6.1035e-5,
-                 min_singular_value: float = 0.05, contact_margin_cells: float = 0.0):
+                 min_singular_value: float = 0.05, contact_margin_cells: float = 0.0,
+                 contact_blend_power: float = 1.0):
         self.B, self.N, self.n_grid, self.S = n_envs, n_particles, n_grid, substeps
         self.n_primitives, self.P = n_primitives, max(n_primitives, 1)
         # claimed from Taichi's CUDA pool before anything is allocated (backend.py): a clear error, not a kernel assert
@@ -62,6 +63,7 @@ class DiffMPM:
         self.min_node_mass = MIN_NODE_MASS_FRACTION * self.p_mass
         self.stress_scale = -self.dt * self.p_vol * 4.0 * self.inv_dx * self.inv_dx
         self.contact_margin = float(contact_margin_cells) * self.dx
+        self.contact_blend_power = float(contact_blend_power)  # (dt / contact_dt): contact.primitive_contact
         self.serial_scatter = backend.serial_scatter()  # CPU: plain adds; CUDA: float atomics (not reproducible)
         self.x_lo, self.x_hi = self.bound * self.dx, 1.0 - self.bound * self.dx  # particles stay inside the walls
 
@@ -388,7 +390,8 @@ class DiffMPM:
         if heavy and (xg - self.prim_t[s, b, pi]).norm_sqr() <= self.prim_reach[pi]:
             out = primitive_contact(v, xg, self.prim_R[s, b, pi], self.prim_t[s, b, pi], self.prim_R[s + 1, b, pi],
                                     self.prim_t[s + 1, b, pi], self.prim_kind[pi], self.prim_size[pi],
-                                    self.prim_mu[pi], self.softness, self.contact_margin, self.dt)
+                                    self.prim_mu[pi], self.softness, self.contact_margin, self.dt,
+                                    self.contact_blend_power)
         return out
 
     @ti.kernel

@@ -140,7 +140,7 @@ class _Rollout(torch.autograd.Function):
 
 def make_differentiable_simulator(task: str, profile: str = "quick", n_envs: int = 1, arch: str | None = None):
     """The differentiable simulator of a benchmark task (same scene and settings as make_simulator)."""
-    from .tasks import build_scene, get_task, sim_overrides
+    from .tasks import build_scene, get_task
 
     spec = get_task(task)
-    return DifferentiableSimulator(build_scene(spec, profile), n_envs, profile, arch, sim_overrides(spec, profile))
+    return DifferentiableSimulator(build_scene(spec, profile), n_envs, profile, arch)

@@ -46,6 +46,17 @@ def save(task: str, profile: str, data: dict, d0=None) -> Path:
     return path
 
 
+def version(task: str, profile: str = "quick") -> str:
+    """The shipped goal file's identity (the first 12 hex digits of its sha256): evaluation rows record it, so a
+    figure measured on one set of goals is never taken for one on regenerated goals."""
+    import hashlib
+
+    path = goal_path(task, profile)
+    if not path.is_file():
+        raise FileNotFoundError(f"no goals for task {task!r} in profile {profile!r} at {path}")
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
+
+
 def load(task: str, profile: str = "quick") -> dict:
     """The shipped goals of a task: {'goals' (5, N, 3) float32, 'actions' (5, T, A), 'meta' dict}."""
     get_task(task)

@@ -23,12 +23,16 @@ from .contact import MIN_NODE_MASS_FRACTION, bspline_weights, gather, primitive_
 from .material import corotated_stress, lame_parameters, von_mises
 from .svd3 import svd3
 
+# Taichi 1.7.4's CPU range-for hands its iterations to threads in blocks of up to 512, so a loop over B = 8
+# environments would run on one thread: loops with one environment per iteration give each environment this
+# many iterations, of which the first does the work (the others are empty).
+ENV_STRIDE = 512
+
 
 @ti.data_oriented
 class MPMBatch:
     """Particles, grid and primitives of B environments; advance them substep by substep."""
 
-    GRID_BLOCK = 4
     # Per-particle fields that make up a restorable state. `affine` (the stress term for the next p2g, computed
     # at the end of the last g2p) is part of it so a restored state continues bit for bit.
     STATE = ("x", "v", "C", "F", "svd_V", "affine")
@@ -36,12 +40,11 @@ class MPMBatch:
     def __init__(self, n_envs: int, n_particles: int, n_grid: int, n_primitives: int, substeps: int,
                  dt: float, gravity=(0.0, -10.0, 0.0), gravity_scale: float = 30.0, bound: int = 3,
                  ground_friction: float = 500.0, softness: float = 666.0, particle_volume: float = 6.1035e-5,
-                 min_singular_value: float = 0.05, contact_margin_cells: float = 0.0):
+                 min_singular_value: float = 0.05, contact_margin_cells: float = 0.0,
+                 contact_blend_power: float = 1.0):
         self.B, self.N, self.n_grid, self.P, self.S = n_envs, n_particles, n_grid, max(n_primitives, 1), substeps
         # On CUDA every field comes out of Taichi's fixed device pool: claim it first (backend.py), so a batch that
         # does not fit is a DeviceMemoryError here instead of an assert inside a kernel
-        if n_grid % self.GRID_BLOCK:
-            raise ValueError(f"n_grid must be a multiple of {self.GRID_BLOCK}, got {n_grid}")
         dense, held = self.device_bytes(n_envs, n_particles, n_grid, self.P, substeps)
         self._claim = backend.claim_device_memory(
             f"a simulator of B={n_envs} environments x {n_particles} particles on a {n_grid}^3 grid", dense, held)
@@ -58,8 +61,10 @@ class MPMBatch:
         # Grid contact acts on nodes, so dough between a node outside and a node inside a fast primitive lags
         # behind its surface; treating nodes within this margin as touching keeps particles outside.
         self.contact_margin = float(contact_margin_cells) * self.dx
-        # the CPU scatters serially with plain adds, CUDA in parallel with float atomics (not bit-reproducible)
-        self.serial_scatter = backend.serial_scatter()
+        self.contact_blend_power = float(contact_blend_power)  # (dt / contact_dt): contact.primitive_contact
+        # the CPU scatters each environment serially with plain adds (environments shared out between threads),
+        # CUDA every particle in parallel with float atomics (not bit-reproducible)
+        self.scatter_per_env = backend.serial_scatter()
 
         fb = ti.FieldsBuilder()
         B, N, G, P = self.B, self.N, n_grid, self.P
@@ -70,16 +75,17 @@ class MPMBatch:
         self.affine = ti.Matrix.field(3, 3, ti.f32)  # stress + APIC term for the next p2g
         self.svd_V = ti.Matrix.field(3, 3, ti.f32)  # last substep's right singular vectors (warm start)
         fb.dense(ti.ij, (B, N)).place(self.x, self.v, self.C, self.F, self.affine, self.svd_V)
+        # A dense grid per environment. Each substep clears, updates and reads only the nodes of a box around each
+        # environment's particles (`box`, found before p2g), so the cost follows what the dough occupies, not the
+        # whole domain, and every node access is plain indexing (a pointer grid's lookups were half of p2g).
         self.grid_v = ti.Vector.field(3, ti.f32)
         self.grid_m = ti.field(ti.f32)
-        # A sparse grid of 4^3-node blocks: p2g activates only the blocks near particles, so clearing and the
-        # grid update cost what the dough occupies, not the whole domain (a 6-15x saving on the CPU).
-        # (Taichi 1.7.4 on the CPU corrupts this pointer grid when the env axis is not a power of two --
-        # B = 3, 5, 6 gave NaNs -- so the axis is padded; the padding's blocks are never touched.)
-        # On CUDA the blocks come from the device pool in chunks that outlive this batch (device_bytes: `held`).
-        B_grid = 1 << max(0, (B - 1).bit_length())
-        self.grid_blocks = fb.dense(ti.i, B_grid).pointer(ti.jkl, G // self.GRID_BLOCK)
-        self.grid_blocks.dense(ti.jkl, self.GRID_BLOCK).place(self.grid_v, self.grid_m)
+        fb.dense(ti.ijkl, (B, G, G, G)).place(self.grid_v, self.grid_m)
+        self.box_lo = ti.Vector.field(3, ti.i32)
+        self.box_hi = ti.Vector.field(3, ti.i32)  # exclusive
+        fb.dense(ti.i, B).place(self.box_lo, self.box_hi)
+        self.box_size = ti.Vector.field(3, ti.i32)  # the largest box's nodes per axis
+        fb.place(self.box_size)
         # material per environment: mu, lambda, yield stress
         self.mu = ti.field(ti.f32)
         self.lam = ti.field(ti.f32)
@@ -107,17 +113,13 @@ class MPMBatch:
 
     @classmethod
     def device_bytes(cls, B: int, N: int, G: int, P: int, S: int) -> tuple[int, int]:
-        """Estimated bytes of Taichi memory of a batch: (dense fields, given back on destroy; pointer-grid blocks
-        with every block active and their element lists, in Taichi's chunks of 16384 blocks and 65536 list
-        entries, which on CUDA stay taken until the process ends)."""
-        f32, B_grid, blocks = 4, 1 << max(0, (B - 1).bit_length()), (G // cls.GRID_BLOCK) ** 3
+        """Estimated bytes of Taichi memory of a batch: (its fields, given back on destroy; bytes kept until the
+        process ends, none: the grid is dense)."""
+        f32 = 4
         dense = (B * N * (3 + 3 + 4 * 9) * f32  # x, v; C, F, affine, svd_V
-                 + B_grid * blocks * 16  # the pointer cells
-                 + B * 6 * f32 + P * 6 * f32 + (S + 1) * B * P * 12 * f32)  # material, gravity, primitives
-        n_blocks = B_grid * blocks
-        chunks = -(-n_blocks // 16384)
-        held = chunks * 16384 * cls.GRID_BLOCK ** 3 * 4 * f32 + 2 * -(-n_blocks // 65536) * 65536 * 64
-        return dense, held
+                 + B * G ** 3 * 4 * f32  # grid_v, grid_m
+                 + B * 12 * f32 + P * 6 * f32 + (S + 1) * B * P * 12 * f32)  # boxes, material, gravity, primitives
+        return dense, 0
 
     # ------------------------------------------------------------------ set-up
     def set_gravity(self, g):
@@ -169,8 +171,74 @@ class MPMBatch:
             getattr(self, name).from_numpy(arr)
 
     # ------------------------------------------------------------------ physics
+    # A substep is five passes, each a loop in a @ti.func; `substep` runs all five in one kernel launch (Taichi's
+    # Python launch costs ~0.3 ms here, as much as a pass), the kernels below run them one by one for tests.
+    def substep(self, s: int):
+        self._substep(s)
+
+    @ti.kernel
+    def _substep(self, s: ti.i32):
+        self.find_boxes()
+        self.zero_boxes()
+        self.scatter_all()
+        self.update_nodes(s)
+        self.gather_all()
+
+    @ti.kernel
     def clear_grid(self):
-        self.grid_blocks.deactivate_all()
+        """Find each environment's box of nodes and zero it: what p2g writes, grid_op and g2p read."""
+        self.find_boxes()
+        self.zero_boxes()
+
+    @ti.kernel
+    def p2g(self):
+        self.scatter_all()
+
+    @ti.kernel
+    def grid_op(self, s: ti.i32):
+        self.update_nodes(s)
+
+    @ti.kernel
+    def g2p(self):
+        self.gather_all()
+
+    @ti.func
+    def find_boxes(self):
+        """Each environment's box of grid nodes that its particles' B-spline stencils reach (3 nodes on from the
+        base node along each axis), and the size of the largest box, which the grid passes loop over."""
+        for I in range(self.B * ENV_STRIDE):
+            if I % ENV_STRIDE == 0:
+                b = I // ENV_STRIDE
+                lo = ti.Vector([self.n_grid, self.n_grid, self.n_grid])
+                hi = ti.Vector([0, 0, 0])
+                for p in range(self.N):
+                    base = ti.cast(self.x[b, p] * self.inv_dx - 0.5, ti.i32)
+                    lo = ti.min(lo, base)
+                    hi = ti.max(hi, base)
+                self.box_lo[b] = lo
+                self.box_hi[b] = ti.min(hi + 3, self.n_grid)
+        ti.loop_config(serialize=True)
+        for b in range(self.B):
+            if b == 0:
+                self.box_size[None] = ti.Vector([0, 0, 0])
+            self.box_size[None] = ti.max(self.box_size[None], self.box_hi[b] - self.box_lo[b])
+
+    @ti.func
+    def box_node(self, I):
+        """The node of loop index I in 0 .. B * (largest box) - 1: (environment, node, whether it is in its box)."""
+        n = self.box_size[None]
+        b, r = I // (n[0] * n[1] * n[2]), I % (n[0] * n[1] * n[2])
+        node = self.box_lo[b] + ti.Vector([r // (n[1] * n[2]), r // n[2] % n[1], r % n[2]])
+        return b, node, all(node < self.box_hi[b])
+
+    @ti.func
+    def zero_boxes(self):
+        n = self.box_size[None]
+        for I in range(self.B * n[0] * n[1] * n[2]):
+            b, node, inside = self.box_node(I)
+            if inside:
+                self.grid_v[b, node] = ti.Vector.zero(ti.f32, 3)
+                self.grid_m[b, node] = 0.0
 
     @ti.func
     def update_deformation(self, b, p, C):
@@ -189,64 +257,79 @@ class MPMBatch:
         stress = corotated_stress(F, R, J, mu, lam, -self.dt * self.p_vol * 4.0 * self.inv_dx * self.inv_dx)
         self.affine[b, p] = stress + self.p_mass * C
 
-    @ti.kernel
-    def p2g(self):
+    @ti.func
+    def scatter(self, b, p, plain: ti.template()):
+        """Add particle p's momentum and mass to its 27 grid nodes (plain adds, or float atomics)."""
+        base, fx, w = bspline_weights(self.x[b, p], self.inv_dx)
+        # momentum at node (base + offset) is mv + affine @ (offset - fx) dx; split off the part that does not
+        # depend on the (compile-time) offset so each of the 27 nodes costs a few adds
+        affine = self.affine[b, p] * self.dx
+        mv0 = self.p_mass * self.v[b, p] - affine @ fx
+        for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
+            weight = w[i, 0] * w[j, 1] * w[k, 2]
+            mom = mv0 + affine[:, 0] * i + affine[:, 1] * j + affine[:, 2] * k
+            node = base + ti.Vector([i, j, k])
+            if ti.static(plain):  # a load and a store: Taichi emits `+=` on a field as an atomic
+                self.grid_v[b, node] = self.grid_v[b, node] + weight * mom
+                self.grid_m[b, node] = self.grid_m[b, node] + weight * self.p_mass
+            else:
+                self.grid_v[b, node] += weight * mom
+                self.grid_m[b, node] += weight * self.p_mass
+
+    @ti.func
+    def scatter_all(self):
         """Scatter particle momentum and mass to the grid.
 
-        On the CPU this loop runs serially: Taichi then turns its atomic adds into plain ones, which is
-        several times faster than two threads contending on atomics. On CUDA it runs in parallel with float
-        atomic adds (activating pointer blocks atomically too), whose order varies: not bit-reproducible.
+        On the CPU each environment's particles scatter serially with plain adds and the environments are
+        shared out between the threads (no two threads write one environment's grid): bit-reproducible, and
+        several times faster than threads contending on float atomics. On CUDA every particle runs in parallel
+        with float atomic adds, whose order varies: not bit-reproducible.
         """
-        ti.loop_config(serialize=self.serial_scatter)
-        for I in range(self.B * self.N):
-            b, p = I // self.N, I % self.N
-            base, fx, w = bspline_weights(self.x[b, p], self.inv_dx)
-            # momentum at node (base + offset) is mv + affine @ (offset - fx) dx; split off the part that does
-            # not depend on the (compile-time) offset so each of the 27 nodes costs a few adds
-            affine = self.affine[b, p] * self.dx
-            mv0 = self.p_mass * self.v[b, p] - affine @ fx
-            for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
-                weight = w[i, 0] * w[j, 1] * w[k, 2]
-                mom = mv0 + affine[:, 0] * i + affine[:, 1] * j + affine[:, 2] * k
-                self.grid_v[b, base[0] + i, base[1] + j, base[2] + k] += weight * mom
-                self.grid_m[b, base[0] + i, base[1] + j, base[2] + k] += weight * self.p_mass
+        if ti.static(self.scatter_per_env):
+            for I in range(self.B * ENV_STRIDE):
+                if I % ENV_STRIDE == 0:
+                    for p in range(self.N):
+                        self.scatter(I // ENV_STRIDE, p, True)
+        else:
+            for b, p in self.x:
+                self.scatter(b, p, False)
 
-    @ti.kernel
-    def grid_op(self, s: ti.i32):
-        """Momentum -> velocity, gravity, primitive contact (substep s), walls and floor."""
-        for b, i, j, k in self.grid_m:
-            m = self.grid_m[b, i, j, k]
-            v = ti.Vector.zero(ti.f32, 3)  # a node (nearly) without mass holds no velocity
-            if m > self.min_node_mass:
-                v = self.grid_v[b, i, j, k] / m + self.dt * self.gravity[b]
-                xg = ti.Vector([i, j, k]) * self.dx
-                for pi in range(self.n_primitives):
-                    t0 = self.prim_t[s, b, pi]
-                    if (xg - t0).norm_sqr() > self.prim_reach[pi]:
-                        continue  # cheap bounding-sphere test: most nodes are far from most primitives
-                    v = primitive_contact(v, xg, self.prim_R[s, b, pi], t0, self.prim_R[s + 1, b, pi],
-                                          self.prim_t[s + 1, b, pi], self.prim_kind[pi], self.prim_size[pi],
-                                          self.prim_mu[pi], self.softness, self.contact_margin, self.dt)
-                v = walls(v, ti.Vector([i, j, k]), self.bound, self.n_grid, self.ground_friction >= 99.0)
-            self.grid_v[b, i, j, k] = v
+    @ti.func
+    def update_nodes(self, s):
+        """Momentum -> velocity, gravity, primitive contact (substep s), walls and floor, in every box."""
+        n = self.box_size[None]
+        for I in range(self.B * n[0] * n[1] * n[2]):
+            b, node, inside = self.box_node(I)
+            if inside:
+                m = self.grid_m[b, node]
+                v = ti.Vector.zero(ti.f32, 3)  # a node (nearly) without mass holds no velocity
+                if m > self.min_node_mass:
+                    v = self.grid_v[b, node] / m + self.dt * self.gravity[b]
+                    xg = node * self.dx
+                    for pi in range(self.n_primitives):
+                        t0 = self.prim_t[s, b, pi]
+                        if (xg - t0).norm_sqr() > self.prim_reach[pi]:
+                            continue  # cheap bounding-sphere test: most nodes are far from most primitives
+                        v = primitive_contact(v, xg, self.prim_R[s, b, pi], t0, self.prim_R[s + 1, b, pi],
+                                              self.prim_t[s + 1, b, pi], self.prim_kind[pi], self.prim_size[pi],
+                                              self.prim_mu[pi], self.softness, self.contact_margin, self.dt,
+                                              self.contact_blend_power)
+                    v = walls(v, node, self.bound, self.n_grid, self.ground_friction >= 99.0)
+                self.grid_v[b, node] = v
 
-    @ti.kernel
-    def g2p(self):
+    @ti.func
+    def gather_all(self):
+        """Grid to particles: velocity, APIC C, position, deformation and the next p2g's affine term."""
         lo = self.bound * self.dx
         hi = 1.0 - self.bound * self.dx
-        for b, p in self.x:
+        for I in range(self.B * self.N):
+            b, p = I // self.N, I % self.N
             base, fx, w = bspline_weights(self.x[b, p], self.inv_dx)
             new_v, new_C = gather(self.grid_v, b, base, fx, w, self.inv_dx)
             self.v[b, p] = new_v
             self.C[b, p] = new_C
             self.x[b, p] = ti.math.clamp(self.x[b, p] + self.dt * new_v, lo, hi)
             self.update_deformation(b, p, new_C)
-
-    def substep(self, s: int):
-        self.clear_grid()
-        self.p2g()
-        self.grid_op(s)
-        self.g2p()
 
     def advance(self):
         """One env step: S substeps through the primitive poses set for it."""

@@ -34,19 +34,39 @@ class Scene:
     name: str = "scene"
 
 
+def substeps_and_dt(sim_cfg: dict, scene: Scene) -> tuple[int, float]:
+    """Substeps per env step and their length. A profile that gives `substeps` (and `dt`) uses them; one that
+    gives `courant` sizes the substep by the scene's material: explicit MPM is stable while the dough's
+    elastic wave crosses less than a cell per substep, dt <= courant * dx / c with c = sqrt((lambda + 2 mu) /
+    rho) (rho = 1), and the env step (`env_step_s`) is split into the fewest substeps that keep that bound.
+    At courant 0.5 on the quick grid (1/48): E = 4000 (Folding, Wrap, Flip, Rope) takes 13 substeps, E = 40000
+    (Bun, Dumpling) 41. The hand moves 4x slower than that wave (at most 0.12 cell per substep, docs/sim.md)."""
+    if "substeps" in sim_cfg:
+        return int(sim_cfg["substeps"]), float(sim_cfg["dt"])
+    from .material import lame_parameters
+
+    mu, lam = lame_parameters(scene.youngs_modulus, scene.poisson_ratio)
+    wave_speed = float(np.sqrt(lam + 2.0 * mu))  # density 1
+    max_dt = float(sim_cfg["courant"]) / int(sim_cfg["n_grid"]) / wave_speed
+    env_step = float(sim_cfg["env_step_s"])
+    substeps = int(np.ceil(env_step / max_dt - 1e-9))
+    return substeps, env_step / substeps
+
+
 def build_hands_and_mpm(mpm_cls, scene: Scene, n_envs: int, profile: str, sim_overrides: dict | None = None):
     """The hand rig and an MPM program of a scene from the profile's settings, with material and hand geometry
     set: what Simulator (mpm_cls = MPMBatch) and DifferentiableSimulator (DiffMPM) share."""
     settings = config.profile(profile)
     sim_cfg = config.deep_update(settings["sim"], sim_overrides or {})
     act = settings["action"]
-    substeps = int(sim_cfg["substeps"])
+    substeps, dt = substeps_and_dt(sim_cfg, scene)
     hands = HandRig(n_envs, scene.hands, scene.hand_scale, scene.fixed_base, substeps, act["joint_delta_rad"],
                     act["base_translation"], act["base_rotation_rad"])
     mpm = mpm_cls(n_envs, len(scene.particles), int(sim_cfg["n_grid"]), hands.n_primitives, substeps,
-                  float(sim_cfg["dt"]), scene.gravity, sim_cfg["gravity_scale"], sim_cfg["bound"],
+                  dt, scene.gravity, sim_cfg["gravity_scale"], sim_cfg["bound"],
                   sim_cfg["ground_friction"], sim_cfg["softness"], sim_cfg["particle_volume"],
-                  sim_cfg["min_singular_value"], sim_cfg["contact_margin_cells"])
+                  sim_cfg["min_singular_value"], sim_cfg["contact_margin_cells"],
+                  contact_blend_power=dt / float(sim_cfg.get("contact_dt", dt)))
     mpm.set_material(scene.youngs_modulus, scene.poisson_ratio, scene.yield_stress)
     mpm.set_primitive_geometry(hands.prim_kind, hands.prim_size, scene.hand_friction)
     return hands, mpm

@@ -32,8 +32,9 @@ DEVIATIONS = [
     "All tasks: goals are the final states of our own keyframed demonstrations in this simulator (DexDeform's "
     "are human teleoperation on a Shadow hand, which a LEAP hand cannot replay).",
     "All tasks: horizon 150 env steps (15 skills x 10); DexDeform demos run up to 300 steps.",
-    "Quick profile: 48^3 grid, dt 1e-4 (20 substeps per 2 ms env step), particles per object 2000 instead "
-    "of 10000; the stiff tasks (Bun, Dumpling, E = 40000) use dt 5e-5 (40 substeps) there for stability.",
+    "Quick profile: 48^3 grid, particles per object 2000 instead of 10000, and substeps sized by the material "
+    "(CFL number 0.5 of the elastic wave): 13 per 2 ms env step for E = 4000, 41 for the stiff tasks (Bun, "
+    "Dumpling, E = 40000); the paper profile keeps DexDeform's dt 5e-5 (40 substeps) for every task.",
     "Folding: the disc lies on a palm-up hand held above the floor, as in the D-Cubed real-world LEAP task "
     "(DexDeform folds a disc lying on the floor with a palm-down Shadow hand); the five goals fold it "
     "straight, after turning the hand left or right, with two fingers only, and folded then pressed by the thumb.",
@@ -100,7 +101,6 @@ class TaskSpec:
     make_scene: Callable[[float, int], Scene]  # (floor height, particles per 10k-object) -> Scene
     demos: list[Callable[[], np.ndarray]] = field(default_factory=list)
     horizon: int = HORIZON
-    stiff: bool = False  # E = 40000: needs dt 5e-5 in the quick profile
 
     def script(self) -> Script:
         return Script(self.n_hands, self.fixed_base)
@@ -252,10 +252,9 @@ def _register() -> dict[str, TaskSpec]:
         TaskSpec("folding", "fold a disc of dough lying on a palm-up hand", 1, False, folding_scene),
         TaskSpec("wrap", "wrap a dough sheet around a ball", 1, False, wrap_scene),
         TaskSpec("flip", "flip a thin disc on a fixed, palm-up hand", 1, True, flip_scene),
-        TaskSpec("bun", "pinch a stiff disc into a bun with two hands", 2, False, bun_scene, stiff=True),
+        TaskSpec("bun", "pinch a stiff disc into a bun with two hands", 2, False, bun_scene),
         TaskSpec("rope", "bend two ropes with two hands", 2, False, rope_scene),
-        TaskSpec("dumpling", "squeeze a stiff disc into a dumpling with two hands", 2, False, dumpling_scene,
-                 stiff=True),
+        TaskSpec("dumpling", "squeeze a stiff disc into a dumpling with two hands", 2, False, dumpling_scene),
     ]
     demo_makers = {"folding": _folding_demos, "wrap": _wrap_demos, "flip": _flip_demos, "bun": _bun_demos,
                    "rope": _rope_demos, "dumpling": _dumpling_demos}
@@ -273,13 +272,6 @@ def get_task(name: str) -> TaskSpec:
     return TASKS[name]
 
 
-def sim_overrides(spec: TaskSpec, profile: str) -> dict:
-    """Per-task changes to the profile's simulation settings (see DEVIATIONS)."""
-    if spec.stiff and profile == "quick":
-        return {"dt": 5e-5, "substeps": 40}
-    return {}
-
-
 def build_scene(spec: TaskSpec, profile: str) -> Scene:
     from .. import config
 
@@ -293,5 +285,4 @@ def make_simulator(name: str, profile: str = "quick", n_envs: int = 1, arch: str
     from .simulator import Simulator
 
     spec = get_task(name)
-    return Simulator(build_scene(spec, profile), n_envs=n_envs, profile=profile, arch=arch,
-                     sim_overrides=sim_overrides(spec, profile))
+    return Simulator(build_scene(spec, profile), n_envs=n_envs, profile=profile, arch=arch)
