@@ -203,15 +203,19 @@ def cmd_eval(args) -> int:
     bootstrap CI, iqm.png, the ablation plots the rows allow, improvement_steps.png) in --out. Runs go to local
     processes (--workers) or to a Ray cluster (--ray). --report-only redraws table and report from the
     results already in --out without running anything."""
-    from .optim.evaluate import PAPER_TASK_ORDER, evaluate, load_results, table
+    from .optim.evaluate import PAPER_TASK_ORDER, evaluate, load_results, rows_on_shipped_goals, table
 
     out = Path(args.out)
     if args.report_only:
         from .optim.report import write_report
 
-        rows = load_results(out / "results.jsonl")
+        rows, older = rows_on_shipped_goals(load_results(out / "results.jsonl"))
+        if older:
+            print(f"{older} rows of {out / 'results.jsonl'} were measured on goal files other than the shipped "
+                  f"ones: left out of the table and the report")
         if not rows:
-            print(f"dcubed eval --report-only: no results in {out / 'results.jsonl'}", file=sys.stderr)
+            print(f"dcubed eval --report-only: no results on the shipped goals in {out / 'results.jsonl'}",
+                  file=sys.stderr)
             return 1
         (out / "table.md").write_text(table(rows))
         write_report(rows, out)

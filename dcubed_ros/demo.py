@@ -199,6 +199,20 @@ def run_demo(task="folding", goal_index=0, profile="quick", budget=0, samples=0,
         return summary
 
 
+def _progress_bar(req):
+    """A terminal progress bar over the plan's rollout budget (None when stdout is not a terminal: the
+    feedback is logged as lines then, which read well in a log file)."""
+    import sys
+
+    if not sys.stdout.isatty():
+        return None
+    from tqdm import tqdm
+
+    from .optim.planning import rollout_budget
+
+    return tqdm(total=rollout_budget(req), desc="planning", unit="rollout", dynamic_ncols=True)
+
+
 def _drive(graph: Graph, req, t0: float, deadline_s: float, path_tolerance: float, signals, log) -> dict:
     """Plan, then execute, watching the nodes, the deadline and the signals all along; raises Failure."""
     import rclpy
@@ -248,15 +262,25 @@ def _drive(graph: Graph, req, t0: float, deadline_s: float, path_tolerance: floa
         log(f"planning {req.task} goal {req.goal_index} ({req.method}, {req.profile} profile; deadline "
             f"{deadline_s:.0f} s) ...")
 
+        bar = _progress_bar(req)
+
         def on_feedback(fb):
             m = fb.feedback.progress
-            log(f"  step {m.step}/{m.total_steps}: {m.evaluations} rollouts, best cost {m.best_cost:.4f}, "
-                f"{m.elapsed_s:.0f} s")
+            if bar is None:
+                log(f"  step {m.step}/{m.total_steps}: {m.evaluations} rollouts, best cost {m.best_cost:.4f}, "
+                    f"{m.elapsed_s:.0f} s")
+            else:
+                bar.update(m.evaluations - bar.n)
+                bar.set_postfix_str(f"step {m.step}/{m.total_steps}, best cost {m.best_cost:.4f}")
 
         goal = Plan.Goal(task=req.task, goal_index=req.goal_index, method=req.method, profile=req.profile,
                          seed=req.seed, budget=req.budget)
-        plan = call(planner, goal, plan_until, late_plan, planner_log,
-                    "the planner rejected the goal (its log says why)", on_feedback)
+        try:
+            plan = call(planner, goal, plan_until, late_plan, planner_log,
+                        "the planner rejected the goal (its log says why)", on_feedback)
+        finally:
+            if bar is not None:
+                bar.close()
         if not plan.success:
             raise Failure(stage, f"the plan failed: {plan.message}", planner_log)
         traj = plan.trajectory

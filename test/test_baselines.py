@@ -286,12 +286,14 @@ def test_holding_still_scores_the_dough_settling_by_itself(flip):
     assert plan.improvement == pytest.approx(max(0.0, (flip.d0 - dT) / flip.d0), rel=1e-5)
 
 
-@pytest.mark.parametrize("method,budget", [("grad_opt", 2), ("ldm_guidance", 2)])
+@pytest.mark.parametrize("method,budget", [("grad_opt", 2)])
 def test_the_gradient_methods_run_on_the_flip_task(skills, method, budget, tmp_path):
     """One real pass through the differentiable simulator: the best trajectory's recorded cost is what the
-    forward simulator gives it (the two programs agree). Each runs two lanes (goals 2 and 0) side by side, as
+    forward simulator gives it (the two programs agree). It runs two lanes (goals 2 and 0) side by side, as
     the evaluation runs its cells: each lane's cost is its own goal's; and as the evaluation carries on a
-    group cut off by the end of a sitting: stopped after its first iteration, carried on from its state file."""
+    group cut off by the end of a sitting: stopped after its first iteration, carried on from its state file.
+    (ldm_guidance goes through the same DifferentiableProblem and run_lanes; its own steps, lanes and resume
+    are tested above on the toy problems, so it does not pay for a second pass here: ~2 min of the suite.)"""
     from dcubed_ros.optim.problem import DifferentiableProblem
 
     cfg_cls, cls, _ = BASELINES[method]

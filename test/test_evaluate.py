@@ -30,6 +30,24 @@ def test_runner_resumes_and_tables(tmp_path):
     assert "| dcubed | " in table([json.loads(lines[0])]).splitlines()[4]
 
 
+def test_rows_measured_on_other_goal_files_are_run_again_and_left_out_of_the_table():
+    """Regenerated goals (another simulator) make the old rows another measurement: evaluate() runs those cells
+    again (their keys differ) and the table and the report use only rows on the goal files shipped now."""
+    from dcubed_ros.optim.evaluate import key_of, rows_on_shipped_goals
+    from dcubed_ros.sim.goals import version
+
+    now = version("flip")
+    before_versions = _row("dcubed", "flip", 0, 0.9)
+    del before_versions["goals"]  # a row from before rows recorded their goal file
+    other_goals = {**_row("dcubed", "flip", 1, 0.8), "goals": "0123456789ab"}
+    current = _row("dcubed", "flip", 0, 0.2)
+    kept, left_out = rows_on_shipped_goals([before_versions, other_goals, current])
+    assert kept == [current] and left_out == 2
+    assert key_of(current).goals == now and key_of(before_versions) != key_of(current)
+    md = table(kept)
+    assert "0.200" in md and "0.900" not in md and "0.800" not in md
+
+
 def test_table_keeps_budgets_and_sample_counts_apart():
     rows = [_row("dcubed", "flip", 0, 0.2), _row("dcubed", "flip", 1, 0.4), _row("dcubed", "flip", 0, 0.9, samples=4),
             _row("mppi", "flip", 0, 0.1), _row("dcubed", "flip", 0, 0.7, budget=90)]
@@ -55,10 +73,13 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def _row(method, task, seed, improvement, samples=0, goal=0, budget=30, curve=((9, 0.09), (18, 0.08))):
+    """A result row measured on the shipped goals (rows of other goal files are left out of tables)."""
+    from dcubed_ros.sim.goals import version
+
     return {"method": method, "task": task, "goal": goal, "seed": seed, "budget": budget, "samples": samples,
-            "profile": "quick", "normalised_improvement": improvement, "d0": 0.1, "final_distance": 0.1,
-            "in_loop_cost": curve[-1][1], "evaluations": curve[-1][0], "curve": [list(c) for c in curve],
-            "wall_s": 1.0}
+            "profile": "quick", "goals": version(task), "normalised_improvement": improvement, "d0": 0.1,
+            "final_distance": 0.1, "in_loop_cost": curve[-1][1], "evaluations": curve[-1][0],
+            "curve": [list(c) for c in curve], "wall_s": 1.0}
 
 
 def _ablation_rows():
@@ -207,7 +228,9 @@ def test_ray_fan_out_records_and_resumes(tmp_path):
               arch="cpu", log=lambda *a: None, ray="local", workers=2, report=False)
     rows = evaluate(run=quick_run, **kw)
     assert not ray.is_initialized()  # the instance evaluate() started is shut down again
-    keys = {RunKey(m, "flip", g, 0, 3, 0, "quick") for m in ("dcubed", "mppi") for g in (0, 1)}
+    from dcubed_ros.sim.goals import version
+
+    keys = {RunKey(m, "flip", g, 0, 3, 0, "quick", version("flip")) for m in ("dcubed", "mppi") for g in (0, 1)}
     assert {RunKey(*(r[f] for f in RunKey.__dataclass_fields__)) for r in rows} == keys
     assert all(r["pid"] != os.getpid() and r["arch"] == "cpu" for r in rows)  # ran in Ray workers
     for r in rows:

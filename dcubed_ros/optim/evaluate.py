@@ -37,6 +37,7 @@ class RunKey:
     budget: int
     samples: int
     profile: str
+    goals: str = ""  # the goal file's version (sim.goals.version); rows from before it was recorded have ""
 
 
 def run_one(key: RunKey, arch: str | None = None) -> dict:
@@ -187,7 +188,25 @@ def load_results(path) -> list[dict]:
 
 
 def key_of(row: dict) -> RunKey:
-    return RunKey(*(row[f] for f in RunKey.__dataclass_fields__))
+    return RunKey(*(row.get(f, "") for f in RunKey.__dataclass_fields__))
+
+
+def rows_on_shipped_goals(rows: list[dict]) -> tuple[list[dict], int]:
+    """The rows measured on the goal files shipped now, and how many others (older goals) were left out."""
+    from ..sim import goals
+
+    versions: dict[tuple, str] = {}
+    kept = []
+    for r in rows:
+        at = (r["task"], r["profile"])
+        if at not in versions:
+            try:
+                versions[at] = goals.version(*at)
+            except FileNotFoundError:
+                versions[at] = None
+        if r.get("goals", "") == versions[at]:
+            kept.append(r)
+    return kept, len(rows) - len(kept)
 
 
 def ray_results(units, run, arch, address: str, workers: int = 1, gpus: float = 0.0, state_dir=None,
@@ -237,7 +256,11 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
     rows = load_results(results_path)
     done = {key_of(r) for r in rows}
     # seeds and goals outermost: an evaluation stopped part way has covered every method and task evenly
-    todo = [RunKey(m, t, g, s, budget, samples, profile) for s in seeds for g in goals for t in tasks for m in methods]
+    from ..sim.goals import version
+
+    goal_files = {t: version(t, profile) for t in tasks}
+    todo = [RunKey(m, t, g, s, budget, samples, profile, goal_files[t])
+            for s in seeds for g in goals for t in tasks for m in methods]
     todo = [k for k in todo if k not in done]
     units = work_units(todo, together)
     commit = code_version()
@@ -261,11 +284,15 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
                 record(row)
             if len(unit) > 1:  # the group's rows are in: its saved state is of no more use
                 discard(group_state_path(state_dir, unit))
-    (out / "table.md").write_text(table(rows))
+    current, older = rows_on_shipped_goals(rows)
+    if older:
+        log(f"{older} rows of {results_path} were measured on goal files other than the shipped ones: the table "
+            f"and the report leave them out (they stay in the file)")
+    (out / "table.md").write_text(table(current))
     if report:
         from .report import write_report
 
-        write_report(rows, out, log=log)
+        write_report(current, out, log=log)
     return rows
 
 
