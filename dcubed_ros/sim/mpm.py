@@ -173,11 +173,8 @@ class MPMBatch:
     # ------------------------------------------------------------------ physics
     # A substep is five passes, each a loop in a @ti.func; `substep` runs all five in one kernel launch (Taichi's
     # Python launch costs ~0.3 ms here, as much as a pass), the kernels below run them one by one for tests.
-    def substep(self, s: int):
-        self._substep(s)
-
     @ti.kernel
-    def _substep(self, s: ti.i32):
+    def substep(self, s: ti.i32):
         self.find_boxes()
         self.zero_boxes()
         self.scatter_all()
