@@ -59,7 +59,8 @@ def split_data(cfg: dict, data: PlayData):
 def build_vae(cfg: dict) -> SkillVAE:
     v = cfg["vae"]
     return SkillVAE(VAEConfig(action_dim=cfg["action_dim"], horizon=cfg["skill_horizon"], latent_dim=v["latent_dim"],
-                              hidden=v["hidden"], layers=v["layers"], kl_weight=v["kl_weight"]))
+                              hidden=v["hidden"], layers=v["layers"], kl_weight=v["kl_weight"],
+                              displacement_weight=v.get("displacement_weight", 0.0)))
 
 
 def build_ldm(cfg: dict, latent_dim: int) -> LatentDiffusion:
@@ -275,7 +276,9 @@ def train_vae(args) -> Path:
         recon, mu, logvar = model(val, sample=False)
         kl = 0.5 * (mu ** 2 + logvar.exp() - 1.0 - logvar).sum(1).mean()
         mse = ((recon - val) ** 2).mean().item()
-        return {"val_mse": mse, "val_mse_over_mean_chunk": mse / val_mean_err, "val_kl": kl.item()}
+        drift = ((recon - val).sum(1) ** 2).mean().sqrt().item()  # RMS of each number's error summed over the chunk
+        return {"val_mse": mse, "val_mse_over_mean_chunk": mse / val_mean_err, "val_kl": kl.item(),
+                "val_chunk_drift": drift}
 
     run.loop(step, validate)
     return run.path

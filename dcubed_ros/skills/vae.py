@@ -8,7 +8,12 @@ so decoded actions always lie in [-1, 1] as the action contract demands. The pap
 LSTMs of width 256 with H = 10 (profile `paper`); `quick` uses smaller ones.
 
 Loss (the negative ELBO, per chunk): sum over the H x 22 numbers of the squared error (a unit-variance
-Gaussian log-likelihood up to a factor 2 and a constant) + beta * KL(q(z|a) || N(0, I)).
+Gaussian log-likelihood up to a factor 2 and a constant) + beta * KL(q(z|a) || N(0, I)), plus, with
+`displacement_weight` w > 0, w / H times the summed squared error of the actions' running sums over the chunk.
+Actions are velocities (joint-target and wrist steps): a small error that keeps its sign through a chunk
+moves the hand by H times as much, and chunk after chunk the wrist drifts -- reconstructed task
+demonstrations lost most of their effect that way (docs/skills.md). The running-sum term weighs such an
+error ~4x more than the plain one and zero-mean jitter ~half as much.
 """
 from __future__ import annotations
 
@@ -26,6 +31,7 @@ class VAEConfig:
     hidden: int = 128
     layers: int = 2
     kl_weight: float = 1e-3   # beta
+    displacement_weight: float = 0.0  # w: weight of the running-sum (displacement) error, see the module doc
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -92,6 +98,13 @@ class SkillVAE(nn.Module):
 
     def loss(self, actions: torch.Tensor) -> dict:
         recon, mu, logvar = self(actions)
-        rec = ((recon - actions) ** 2).sum(dim=(1, 2)).mean()
+        err = recon - actions
+        rec = (err ** 2).sum(dim=(1, 2)).mean()
         kl = 0.5 * (mu ** 2 + logvar.exp() - 1.0 - logvar).sum(dim=1).mean()
-        return {"loss": rec + self.cfg.kl_weight * kl, "recon": rec, "kl": kl}
+        loss = rec + self.cfg.kl_weight * kl
+        out = {"recon": rec, "kl": kl}
+        if self.cfg.displacement_weight > 0:
+            disp = (err.cumsum(dim=1) ** 2).sum(dim=(1, 2)).mean() / self.cfg.horizon
+            loss = loss + self.cfg.displacement_weight * disp
+            out["displacement"] = disp
+        return {"loss": loss, **out}
