@@ -26,6 +26,11 @@ common:
 
 quick:
   optim:
+    # Budgets are simulator compute in plain rollouts. A rollout through the differentiable simulator (forward with
+    # checkpoints + backward) is charged this many (grad_opt, ldm_guidance, dcubed_grad). Measured by
+    # `bench/bench_gradients.py --task folding --batches 1,4` (2026-12-17, 2 cores): (forward + backward) /
+    # batched forward = 5.7 at B = 1, 9.2 at B = 4; the lower one, rounded up, is charged.
+    gradient_rollout_cost: 6.0
     dcubed:
       samples: 8               # B candidates per evaluation
       eval_steps: 10           # K of the LDM's 200 reverse steps roll out and select: 10 x 8 + 8 means = 88 rollouts
@@ -77,7 +82,7 @@ quick:
       samples: 1
       lr: 0.1
       init_scale: 1.0e-4
-      budget: 90               # one forward + backward pass counts as one rollout
+      budget: 90               # one forward + backward pass counts gradient_rollout_cost rollouts
   sim:
     n_grid: 48                 # fingers (radius 0.022 at hand scale 2) stay ~2 cells thick
     bound: 3                   # wall thickness in grid cells (slip walls, sticky floor); floor at 3/48
@@ -135,7 +140,7 @@ paper:
       samples: 1
       lr: 0.1
       init_scale: 1.0e-4
-      budget: 850              # one forward + backward pass counts as one rollout
+      budget: 850              # one forward + backward pass counts gradient_rollout_cost rollouts
   sim:
     n_grid: 64
     bound: 3                   # as DexDeform: floor at 3/64

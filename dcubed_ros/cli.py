@@ -202,10 +202,22 @@ def cmd_eval(args) -> int:
     summarised as a Markdown table (table.md) and a report (report.md with the IQM of each method and its 95%
     bootstrap CI, iqm.png, the ablation plots the rows allow, improvement_steps.png) in --out. Runs go to local
     processes (--workers) or to a Ray cluster (--ray). --report-only redraws table and report from the
-    results already in --out without running anything."""
+    results already in --out without running anything; --sheet draws the results sheet (sheet.png)."""
     from .optim.evaluate import PAPER_TASK_ORDER, evaluate, load_results, rows_on_shipped_goals, table
 
     out = Path(args.out)
+    if args.sheet:
+        from .optim.results_sheet import write_sheet
+
+        rows, _ = rows_on_shipped_goals(load_results(out / "results.jsonl"))
+        path = write_sheet(rows, out, args.budget or None)
+        if path is None:
+            print(f"dcubed eval --sheet: no task in {out / 'results.jsonl'} has a D-Cubed run and a baseline run of "
+                  f"the same goal and seed with their plans saved (plans/), at budget {args.budget or 'the largest'}",
+                  file=sys.stderr)
+            return 1
+        print(f"results sheet: {path}\n" + (out / "sheet.md").read_text())
+        return 0
     if args.report_only:
         from .optim.report import write_report
 
@@ -340,6 +352,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report-only", action="store_true",
                    help="run nothing: redraw table.md and the report (report.md, iqm.png, ablation_*.png, "
                         "improvement_steps.png) from --out/results.jsonl")
+    p.add_argument("--sheet", action="store_true",
+                   help="run nothing: draw the results sheet (sheet.png, sheet.md) from --out: per task the start, "
+                        "the goal, D-Cubed's final shape and the best baseline's at --budget (default: the largest "
+                        "in the results), each plan rolled out once more")
     p.add_argument("--out", default="docs/eval",
                    help="folder of results.jsonl, table.md and the report (default: docs/eval)")
     _add_common(p)

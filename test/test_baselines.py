@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from dcubed_ros import config
 from dcubed_ros.optim.baselines import BASELINES, DiffusionES, DiffusionESConfig, GradOpt, GradOptConfig, LDMGuidance, \
     LDMGuidanceConfig, MPPI, MPPIConfig, SkillMPPI, SkillMPPIConfig
 from dcubed_ros.optim.baselines.base import Budget, BudgetExceeded
@@ -98,6 +99,28 @@ def test_gradient_trajectory_optimisation_lowers_a_quadratic_and_spends_its_budg
     assert res.evaluations == prob.evaluations == 20 == len(seen)
     assert res.cost < 0.1 * prob.d0_in_loop  # Adam at lr 0.1 closes most of the gap in 20 steps
     assert np.abs(res.actions).max() <= 1.0 and res.cost == pytest.approx(prob.cost(res.actions))
+
+
+def test_a_gradient_rollout_is_charged_its_cost_in_plain_rollouts(skills, skill_target):
+    """Budgets are simulator compute: a pass through the differentiable simulator is charged the profile's
+    gradient_rollout_cost plain rollouts, so at budget 20 and cost 2.5 Adam gets 8 iterations, not 20, and the
+    guided LDM fewer samples and guided steps; the profile's cost reaches exactly the gradient methods."""
+    target = np.random.default_rng(0).uniform(-0.6, 0.6, (150, 16))
+    prob = ToyDifferentiableProblem(target, n_envs=1)
+    res = GradOpt(prob, GradOptConfig(budget=20, gradient_cost=2.5)).run()
+    assert prob.evaluations == res.gradient_rollouts == len(res.history) == 8 and res.evaluations == 20.0
+    assert res.gradient_cost == 2.5
+    with pytest.raises(ValueError, match="does not pay for one iteration"):
+        GradOpt(ToyDifferentiableProblem(target, n_envs=2), GradOptConfig(samples=2, budget=4, gradient_cost=2.5)).run()
+    cfg = LDMGuidanceConfig(budget=30, gradient_cost=6.0)  # 5 guided steps would cost 31 with one sample
+    assert (cfg.guided_steps(), cfg.batch_size()) == (4, 1)
+    res = LDMGuidance(ToyDifferentiableProblem(skill_target, n_envs=1), cfg, skills=skills).run()
+    assert res.evaluations == 4 * 6.0 + 1 and res.gradient_rollouts == 4
+    assert LDMGuidanceConfig(budget=90, gradient_cost=6.0).batch_size() == 2  # 2 x (5 x 6 + 1) = 62 <= 90
+    cost = config.profile("quick")["optim"]["gradient_rollout_cost"]
+    for method in ("grad_opt", "ldm_guidance", "dcubed_grad"):
+        assert optimiser_settings(method, "quick")["gradient_cost"] == cost > 1
+    assert all("gradient_cost" not in optimiser_settings(m, "quick") for m in ("mppi", "skill_mppi", "dcubed"))
 
 
 def test_gradient_trajectory_optimisation_stops_where_the_gradient_is_zero():

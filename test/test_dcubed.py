@@ -198,6 +198,11 @@ def test_gradient_guided_ablation_charges_its_gradient_rollouts_and_moves_the_ce
     assert np.abs(guided.seen[-1] - plain.seen[-1]).max() > 1e-4  # the last batch came from a guided centre
     with pytest.raises(ValueError, match="differentiable problem"):
         DCubed(skills, CountingToy(2), CountingToy(1), cfg)
+    # a gradient rollout is charged the profile's gradient_rollout_cost plain ones: budgets are compute
+    costly = DCubedConfig(samples=2, eval_steps=4, seed=3, guidance_scale=50.0, gradient_cost=6.0)
+    assert costly.rollouts(4) == 4 * 3 - 1 + 6 and costly.steps_for_budget(14) == 3 and costly.steps_for_budget(13) == 2
+    res = DCubed(skills, CountingToy(2), CountingToy(1), costly, ToyGradient(1)).run()
+    assert res.evaluations == 17 and res.gradient_rollouts == 1 and res.gradient_cost == 6.0
 
 
 def test_the_raw_action_ablation_plans_through_the_planner():

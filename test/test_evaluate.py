@@ -30,6 +30,30 @@ def test_runner_resumes_and_tables(tmp_path):
     assert "| dcubed | " in table([json.loads(lines[0])]).splitlines()[4]
 
 
+def test_the_results_sheet_draws_each_plan_from_its_saved_actions(tmp_path):
+    """Every run saves the plan it returned (plans/*.npy); the sheet shows D-Cubed beside the best baseline on a
+    goal and seed both ran (never the no-motion floor), and a saved plan rolled out again scores what its row
+    recorded."""
+    import cv2
+
+    from dcubed_ros.optim.results_sheet import final_shapes, pick_runs, write_sheet
+
+    rows = evaluate(methods=["dcubed", "mppi", "hold_still"], tasks=["flip"], goals=[4], seeds=[0], budget=2,
+                    samples=2, out=tmp_path, arch="cpu", log=lambda *a: None, report=False)
+    plans = {r["method"]: np.load(tmp_path / r["plan_file"]) for r in rows}
+    assert all(p.shape == (150, 16) for p in plans.values()) and not plans["hold_still"].any()
+    pick = pick_runs(rows)["flip"]
+    assert pick["dcubed"]["method"] == "dcubed" and pick["baseline"]["method"] == "mppi" and pick["n"] == 1
+    _, rolled = final_shapes("flip", 4, "quick", [plans["dcubed"], plans["mppi"]])
+    for method, imp in zip(("dcubed", "mppi"), rolled):
+        recorded = next(r["normalised_improvement"] for r in rows if r["method"] == method)
+        assert imp == pytest.approx(recorded, abs=2e-3)
+    path = write_sheet(rows, tmp_path, log=lambda *a: None)
+    assert cv2.imread(str(path)).shape == (200, 4 * 240, 3)  # one task: start, goal, D-Cubed, baseline
+    assert "| flip | 4, 0 |" in (tmp_path / "sheet.md").read_text()
+    assert write_sheet([r for r in rows if r["method"] != "mppi"], tmp_path / "none") is None
+
+
 def test_rows_measured_on_other_goal_files_are_run_again_and_left_out_of_the_table():
     """Regenerated goals (another simulator) make the old rows another measurement: evaluate() runs those cells
     again (their keys differ) and the table and the report use only rows on the goal files shipped now."""

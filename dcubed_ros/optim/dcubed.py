@@ -67,6 +67,7 @@ class DCubedConfig:
     # the decoder and the differentiable simulator (one gradient rollout per guided step). 0 = off (the paper).
     guidance_scale: float = 0.0
     guide_fraction: float = 0.5
+    gradient_cost: float = 1.0  # plain rollouts a guided step's gradient rollout is charged (optim.gradient_rollout_cost)
 
     def __post_init__(self):
         if self.schedule not in SCHEDULES:
@@ -85,9 +86,10 @@ class DCubedConfig:
     def rollouts(self, total: int) -> int:
         """Rollouts of a run of `total` evaluations: B each, one per mean rolled out (every evaluation's on the
         strided schedule; on the full one, none at step 0 -- the last evaluation, and the first with start:
-        samples), plus one per guided step."""
+        samples), plus gradient_cost per guided step."""
         at_zero = 0 if self.schedule == "strided" else min(total, 1 + (self.start == "samples"))
-        return total * (self.samples + 1) - at_zero + sum(self.guided(k, total) for k in range(1, total + 1))
+        guided = sum(self.guided(k, total) for k in range(1, total + 1))
+        return total * (self.samples + 1) - at_zero + guided * self.gradient_cost
 
     def steps_for_budget(self, budget: int) -> int:
         """The most evaluations whose rollouts fit the budget (at least 1)."""
@@ -118,9 +120,11 @@ class StepRecord:
 class Result:
     actions: np.ndarray  # (T, A) in [-1, 1]
     cost: float  # in-loop cost of `actions`
-    evaluations: int
+    evaluations: float  # rollouts charged; a gradient rollout counts gradient_cost plain ones
     history: list[StepRecord] = field(default_factory=list)
     cancelled: bool = False
+    gradient_rollouts: int = 0  # of them, forward + backward passes through the differentiable simulator
+    gradient_cost: float = 1.0  # plain rollouts charged per gradient rollout
 
 
 def strided_schedule(alphas_cumprod: torch.Tensor, k: int):
@@ -189,14 +193,15 @@ class DCubed:
         self._gen = torch.Generator(device=self.skills.device).manual_seed(cfg.seed)
         self._shape = (cfg.samples, self.n_hands, self.skills.n_latents, self.skills.latent_dim)
         self._best = (None, np.inf)  # the lowest-cost latents evaluated (sample or mean) and their cost
-        self._mu_best, self._c_best, self._evaluations = None, np.inf, 0
+        self._mu_best, self._c_best, self._evaluations, self._gradient_rollouts = None, np.inf, 0, 0
         self._history, self._start = [], time.perf_counter()
         walk = self._strided if cfg.schedule == "strided" else self._full
         cancelled = walk(progress, should_stop)
         z, c = self._best
         if not cfg.return_best_evaluated and self._mu_best is not None:  # the paper's decode(mu_best)
             z, c = self._mu_best, self._c_best
-        return Result(self.actions(z)[0], c, self._evaluations, self._history, cancelled)
+        return Result(self.actions(z)[0], c, self._evaluations, self._history, cancelled, self._gradient_rollouts,
+                      cfg.gradient_cost)
 
     # -- the two walks through the reverse process; each calls _evaluate at its evaluation steps and returns
     #    whether it was cancelled before its last one
@@ -234,7 +239,6 @@ class DCubed:
             if i > 0:
                 if cfg.guided(done, total):
                     centre = self._guided(centre)
-                    self._evaluations += 1
                 z = centre + spread * self._noise()
         return False
 
@@ -253,7 +257,6 @@ class DCubed:
             centre = self._mu_best
             if cfg.guided(k, len(taus)):
                 centre = self._guided(centre)
-                self._evaluations += 1
             z = centre + (var ** 0.5) * self._noise()
         return False
 
@@ -327,7 +330,10 @@ class DCubed:
         return mu + var[0].sqrt() * self._noise() if i > 0 else mu
 
     def _guided(self, mu: torch.Tensor) -> torch.Tensor:
-        """mu - gamma * d cost(decode(mu)) / d mu, through the decoder and the differentiable simulator."""
+        """mu - gamma * d cost(decode(mu)) / d mu, through the decoder and the differentiable simulator (one
+        gradient rollout, charged gradient_cost)."""
+        self._evaluations += self.cfg.gradient_cost
+        self._gradient_rollouts += 1
         with torch.enable_grad():
             zg = mu.detach().requires_grad_(True)
             cost = self.grad_problem.costs(latents_to_actions_torch(self.skills, zg, self.fixed_base))

@@ -49,8 +49,9 @@ def run_one(key: RunKey, arch: str | None = None) -> dict:
                                  key.samples or None))
     return {**asdict(key), "normalised_improvement": plan.improvement, "d0": plan.d0,
             "final_distance": plan.final_distance, "in_loop_cost": plan.cost, "evaluations": plan.evaluations,
+            "gradient_rollouts": plan.gradient_rollouts, "gradient_cost": plan.gradient_cost,
             "curve": [(h["evaluations"], h["best_cost"]) for h in plan.history],
-            "wall_s": time.perf_counter() - start}
+            "wall_s": time.perf_counter() - start, "actions": plan.actions}
 
 
 # methods whose cells of one task can share one batched simulation (their run_lanes)
@@ -122,7 +123,8 @@ def run_cells(keys, arch: str | None = None, state_dir=None) -> list[dict]:
             scorer.close()
         rows.append({**asdict(key), "normalised_improvement": float(max(0.0, (d0 - dT) / max(d0, 1e-12))),
                      "d0": d0, "final_distance": dT, "in_loop_cost": res.cost, "evaluations": res.evaluations,
-                     "curve": [(h.evaluations, h.best_cost) for h in res.history]})
+                     "gradient_rollouts": res.gradient_rollouts, "gradient_cost": res.gradient_cost,
+                     "curve": [(h.evaluations, h.best_cost) for h in res.history], "actions": res.actions})
     wall = time.perf_counter() - start + earlier
     return [{**row, "wall_s": wall, "cells_together": len(keys)} for row in rows]
 
@@ -170,6 +172,19 @@ def code_version() -> str | None:
         return "dcubed_ros " + version("dcubed_ros")
     except PackageNotFoundError:
         return None
+
+
+def plan_file_name(key: RunKey) -> str:
+    return (f"plans/{key.method}-{key.task}-g{key.goal}-s{key.seed}-budget{key.budget}-samples{key.samples}-"
+            f"{key.profile}-{key.goals or 'nogoals'}.npy")
+
+
+def save_actions(out: Path, key: RunKey, actions) -> str:
+    """Write a run's returned actions (T, A) next to results.jsonl; returns the path relative to it."""
+    name = plan_file_name(key)
+    (out / name).parent.mkdir(parents=True, exist_ok=True)
+    np.save(out / name, np.asarray(actions, dtype=np.float32))
+    return name
 
 
 def load_results(path) -> list[dict]:
@@ -271,6 +286,8 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
 
         def record(row):
             row = {**row, "commit": row.get("commit", commit)}
+            if row.get("actions") is not None:  # the plan itself, for the results sheet (report.results_sheet)
+                row["plan_file"] = save_actions(out, key_of(row), row.pop("actions"))
             f.write(json.dumps(row) + "\n")
             f.flush()
             rows.append(row)

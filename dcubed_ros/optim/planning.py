@@ -31,6 +31,9 @@ from .problem import Problem
 # then the reference of no motion
 DCUBED_VARIANTS = ("dcubed", "dcubed_raw", "dcubed_grad", "dcubed_strided")
 METHODS = DCUBED_VARIANTS + ("mppi", "skill_mppi", "diffusion_es", "ldm_guidance", "grad_opt", "hold_still")
+# methods that roll out through the differentiable simulator: each such rollout is charged the profile's
+# optim.gradient_rollout_cost plain rollouts (measured by bench/bench_gradients.py), so budgets are compute
+GRADIENT_METHODS = ("dcubed_grad", "ldm_guidance", "grad_opt")
 BASE_NAMES = ("base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz")
 
 
@@ -56,11 +59,13 @@ class Plan:
     d0: float  # metric distance of the start to the goal
     final_distance: float  # metric distance of the plan's final state
     improvement: float  # max(0, (d0 - dT) / d0)
-    evaluations: int
+    evaluations: float  # rollouts charged (a gradient rollout counts gradient_cost plain ones)
     history: list = field(default_factory=list)  # one record per optimisation step
     cancelled: bool = False
     elapsed_s: float = 0.0
     final_particles: np.ndarray | None = None
+    gradient_rollouts: int = 0  # of the evaluations, passes through the differentiable simulator
+    gradient_cost: float = 1.0  # plain rollouts charged for each of them
 
 
 class InvalidRequest(ValueError):
@@ -102,10 +107,15 @@ def rollout_budget(req: PlanRequest) -> int:
 
 
 def optimiser_settings(method: str, profile: str) -> dict:
+    """The profile's settings of `method` (config/profiles.yaml `optim`), with the profile's gradient rollout
+    cost for the methods that use gradients."""
     settings = config.profile(profile).get("optim", {})
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; available: {', '.join(METHODS)}")
-    return dict(settings.get(method, {}))
+    out = dict(settings.get(method, {}))
+    if method in GRADIENT_METHODS:
+        out.setdefault("gradient_cost", float(settings.get("gradient_rollout_cost", 1.0)))
+    return out
 
 
 def joint_trajectory(task: str, profile: str, actions: np.ndarray):
@@ -226,7 +236,8 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
     names, positions = joint_trajectory(req.task, req.profile, result.actions)
     return Plan(req, result.actions, names, positions, result.cost, d0, dT,
                 float(max(0.0, (d0 - dT) / max(d0, 1e-12))), result.evaluations,
-                [asdict(r) for r in result.history], result.cancelled, time.perf_counter() - start, final)
+                [asdict(r) for r in result.history], result.cancelled, time.perf_counter() - start, final,
+                result.gradient_rollouts, result.gradient_cost)
 
 
 def save_plan(plan: Plan, out_dir, step_duration_s: float = 0.05, render: bool = True) -> dict:

@@ -3,8 +3,9 @@
 PlasticineLab's solver: the action sequence itself is the parameter, initialised near zero
 (U(-1e-4, 1e-4)), optimised by Adam with learning rate 0.1 on the task cost, clipped to [-1, 1] after every
 step, and the lowest-cost sequence seen is returned. Each iteration is one forward and one backward pass of
-every trajectory; it is charged as one rollout per trajectory (the backward pass costs about two forward
-passes more on top: bench/bench_gradients.py measures it).
+every trajectory, charged `gradient_cost` plain rollouts per trajectory (the profile's
+optim.gradient_rollout_cost, measured by bench/bench_gradients.py), so its budget is the same simulator compute
+as a gradient-free method's.
 
 A step that leaves every action where it was (the gradient exactly zero and Adam without momentum, as when
 the hand never touches the dough: no contact, no gradient) is a fixed point: every later iteration would
@@ -28,8 +29,9 @@ class GradOptConfig:
     samples: int = 1  # trajectories optimised side by side (independent Adam runs from different inits)
     lr: float = 0.1
     init_scale: float = 1e-4
-    budget: int = 90  # rollouts; one iteration costs `samples`
+    budget: int = 90  # plain rollouts; one iteration costs samples x gradient_cost
     seed: int = 0
+    gradient_cost: float = 1.0  # plain rollouts per gradient rollout (optim.gradient_rollout_cost)
 
 
 class GradOpt:
@@ -50,12 +52,15 @@ class GradOpt:
         `state_path`: saved after every iteration and carried on from if it is there (GroupState)."""
         cfg, prob = self.cfg, self.problem
         S = cfg.samples
-        budgets = lane_budgets(prob, cfg.budget, seeds)
+        budgets = lane_budgets(prob, cfg.budget, seeds, cfg.gradient_cost)
         init = [torch.rand((S, prob.horizon, prob.action_dim), generator=torch.Generator().manual_seed(int(seed)),
                            dtype=torch.float64) * 2 - 1 for seed in seeds]
         actions = (torch.cat(init) * cfg.init_scale).requires_grad_(True)
         opt = torch.optim.Adam([actions], lr=cfg.lr)
-        total = budgets[0].batches_left
+        total = budgets[0].gradient_batches_left
+        if total < 1:
+            raise ValueError(f"grad_opt: a budget of {cfg.budget} rollouts does not pay for one iteration of {S} "
+                             f"gradient rollouts at {cfg.gradient_cost:g} each")
         group = GroupState(state_path, fingerprint(self, seeds))
         saved, done = group.load(), 0
         if saved is not None:
@@ -67,7 +72,7 @@ class GradOpt:
                 budget.restore(state)
         for it in range(done + 1, total + 1):
             for budget in budgets:
-                budget.check(S)
+                budget.check(S, gradient=True)
             costs = prob.costs(actions)
             opt.zero_grad()
             costs.sum().backward()
@@ -77,7 +82,7 @@ class GradOpt:
             with torch.no_grad():
                 actions.clamp_(-1.0, 1.0)
             fixed_point = np.array_equal(actions.detach().numpy(), current)
-            stop = charge_lanes(budgets, current, c, it, total, progress, should_stop)
+            stop = charge_lanes(budgets, current, c, it, total, progress, should_stop, gradient=True)
             group.save({"iteration": it, "actions": actions.detach().clone(), "adam": opt.state_dict(),
                         "budgets": [b.state() for b in budgets]})
             if fixed_point and it < total:

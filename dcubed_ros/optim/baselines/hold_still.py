@@ -17,6 +17,10 @@ class HoldStillConfig:
     budget: int = 1  # it spends one rollout of whatever budget it is given
     seed: int = 0  # unused: nothing is random
 
+    def batch_size(self) -> int:
+        """One trajectory, whatever sample count an evaluation asks of every method (--samples)."""
+        return 1
+
 
 class HoldStill:
     def __init__(self, problem, cfg: HoldStillConfig | None = None, skills=None):

@@ -4,8 +4,8 @@ of the task cost in the second half of the reverse process (the paper's "LDM w/ 
 Diffuser's guided sampling, with the simulator as the classifier: before each reverse step of the guided
 part, z <- z - gamma * d cost(decode(z)) / dz, the gradient flowing through the skill decoder and the
 differentiable simulator (gamma = 1e-4 in the paper). B samples are guided side by side; the lowest-cost
-trajectory evaluated is returned. Each guided step costs B rollouts (forward + backward), the final
-samples B more. Several runs of a task can share one batch (`run_lanes`).
+trajectory evaluated is returned. Each guided step costs B gradient rollouts (forward + backward, charged
+`gradient_cost` plain rollouts each), the final samples B plain ones. Several runs of a task can share one batch (`run_lanes`).
 """
 from __future__ import annotations
 
@@ -29,13 +29,21 @@ class LDMGuidanceConfig:
     clip_x0: float | None = 3.0
     budget: int = 90
     seed: int = 0
+    gradient_cost: float = 1.0  # plain rollouts per gradient rollout (optim.gradient_rollout_cost)
 
     def guided_steps(self) -> int:
-        return int(round(self.reverse_steps * self.guide_fraction))
+        """The last guide_fraction of the reverse steps, or as many as the budget pays for with one sample
+        (each costs gradient_cost, the final evaluation 1)."""
+        wanted = int(round(self.reverse_steps * self.guide_fraction))
+        return max(0, min(wanted, int((int(self.budget) - 1) / self.gradient_cost + 1e-9)))
+
+    def rollouts_per_sample(self) -> float:
+        """Every guided step costs one gradient rollout per sample, the final evaluation one plain rollout."""
+        return self.guided_steps() * self.gradient_cost + 1
 
     def batch_size(self) -> int:
-        """B for this budget: every guided step and the final evaluation cost B rollouts each."""
-        return int(self.samples) or max(1, int(self.budget) // (self.guided_steps() + 1))
+        """B for this budget (samples: 0): as many as pay for every guided step and the final evaluation."""
+        return int(self.samples) or max(1, int(int(self.budget) / self.rollouts_per_sample() + 1e-9))
 
 
 class LDMGuidance:
@@ -48,9 +56,9 @@ class LDMGuidance:
         self.B = self.cfg.batch_size()
         if problem.n_envs != self.B:
             raise ValueError(f"problem simulates {problem.n_envs} samples, the guided LDM draws {self.B}")
-        if self.B * (self.cfg.guided_steps() + 1) > self.cfg.budget:
-            raise ValueError(f"{self.B} samples x ({self.cfg.guided_steps()} guided steps + 1) exceed the budget "
-                             f"of {self.cfg.budget} rollouts")
+        if self.B * self.cfg.rollouts_per_sample() > self.cfg.budget + 1e-9:
+            raise ValueError(f"{self.B} samples x ({self.cfg.guided_steps()} guided steps x {self.cfg.gradient_cost:g} "
+                             f"+ 1) exceed the budget of {self.cfg.budget} rollouts")
         self.n_hands, self.fixed_base = problem.spec.n_hands, problem.spec.fixed_base
 
     def _actions(self, z):
@@ -65,7 +73,7 @@ class LDMGuidance:
         own generator and the lanes' rollouts and costs do not mix, so each run is the one it gives alone.
         `state_path`: saved after every reverse step and carried on from if it is there (GroupState)."""
         cfg, sk, prob = self.cfg, self.skills, self.problem
-        budgets = lane_budgets(prob, cfg.budget, seeds)
+        budgets = lane_budgets(prob, cfg.budget, seeds, cfg.gradient_cost)
         gens = [torch.Generator(device=sk.device).manual_seed(int(seed)) for seed in seeds]
         shape = (self.B, self.n_hands, sk.n_latents, sk.latent_dim)  # per lane
 
@@ -91,7 +99,7 @@ class LDMGuidance:
             stop = False
             if k >= first_guided:  # guidance: one gradient step on the cost of the decoded latents
                 for budget in budgets:
-                    budget.check(self.B)
+                    budget.check(self.B, gradient=True)
                 z = z.detach().requires_grad_(True)
                 actions = self._actions(z)
                 costs = prob.costs(actions)
@@ -99,7 +107,7 @@ class LDMGuidance:
                 z = (z - cfg.guidance_scale * grad).detach()
                 it += 1
                 stop = charge_lanes(budgets, actions.detach().double().numpy(), costs.detach().double().numpy(), it,
-                                    total, progress, should_stop, tau)
+                                    total, progress, should_stop, tau, gradient=True)
             with torch.no_grad():
                 flat = z.reshape(-1, *shape[2:])
                 x0 = sk.ldm.predict_x0(flat, tau, cfg.clip_x0)
