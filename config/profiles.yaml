@@ -96,6 +96,9 @@ quick:
 
 paper:
   optim:
+    # The quick profile's figure: not yet measured at this size (`bench/bench_gradients.py --profile paper`
+    # measures it; on a GPU the ratio differs again).
+    gradient_rollout_cost: 6.0
     dcubed:
       samples: 16
       eval_steps: 50           # 50 x 17 - 1 = 849 rollouts (the paper's every step: eval_steps: 200)

@@ -151,6 +151,28 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_log(args) -> int:
+    """Inspect or mend MCAP logs: `info` prints a log's (or a run folder's) topics, types, message counts and
+    duration, and whether it was cut off; `recover` rewrites a log cut off by a crash (no summary or footer,
+    which rosbags and seeking MCAP readers refuse) into a complete one with every message before the damage."""
+    from .logs import LogError
+    from .logs.recover import describe, recover
+
+    try:
+        if args.log_command == "info":
+            print(describe(args.path))
+            return 0
+        rec = recover(args.input, args.output, force=args.force)
+    except LogError as e:
+        print(f"dcubed log {args.log_command}: {e}", file=sys.stderr)
+        return 1
+    if rec.output is None:
+        print(f"{rec.source} is complete ({rec.messages} messages): nothing to recover (--force rewrites it anyway)")
+        return 0
+    print(f"{rec.source}: {rec.problem or 'complete'}\nwrote {rec.output}: {rec.messages} messages, complete")
+    return 0
+
+
 def cmd_replay(args) -> int:
     """Replay a recorded run in the simulator: the log's trajectory is rolled out in its task and rendered
     beside a plot of commanded vs measured joint angles."""
@@ -321,6 +343,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=int, default=15)
     _add_common(p)
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("log", help="describe an MCAP log (info) or rewrite one cut off by a crash (recover)",
+                       description=cmd_log.__doc__)
+    log_sub = p.add_subparsers(dest="log_command", required=True)
+    q = log_sub.add_parser("info", help="topics, types, counts, duration, and whether the log was cut off")
+    q.add_argument("path", help="an MCAP file or a folder of them (a run's log folder)")
+    q = log_sub.add_parser("recover", help="rewrite a cut-off log into a complete MCAP (the input is not touched)")
+    q.add_argument("input", help="the cut-off .mcap")
+    q.add_argument("output", nargs="?", help="where to write it (default: <input stem>.recovered.mcap beside it)")
+    q.add_argument("--force", action="store_true", help="rewrite a log that is already complete too")
+    p.set_defaults(func=cmd_log)
 
     p = sub.add_parser("eval", help="evaluate methods x tasks x goals x seeds (resumable, JSON lines, table, report)",
                        description=cmd_eval.__doc__)

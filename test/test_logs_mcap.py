@@ -157,6 +157,49 @@ def test_truncated_log_is_a_clear_error_and_salvage_keeps_complete_chunks(sample
     assert msgs[-1].log_time == in_first.message_end_time
 
 
+def test_a_cut_off_log_is_recovered_into_a_complete_one(sample_log, tmp_path, capsys):
+    """`dcubed log recover` rewrites what is readable of a log cut off inside its second chunk into a complete
+    MCAP: rosbags and mcap's seeking reader (which refuse the cut file) read the same messages, bytes, times,
+    QoS and metadata; the input is untouched, a complete log is left alone, and `log info` says which is which."""
+    from mcap.reader import make_reader
+
+    from dcubed_ros.cli import main
+    from dcubed_ros.logs.recover import cut_off_logs, recover
+
+    pos, length = _chunk_offsets(sample_log)[1]
+    cut = tmp_path / "logs" / "cut.mcap"
+    cut.parent.mkdir()
+    cut.write_bytes(sample_log.read_bytes()[:pos + length // 2])
+    before = cut.read_bytes()
+    with pytest.raises(Exception):
+        rosbags_messages(cut)
+    assert cut_off_logs(tmp_path / "logs") == [cut]
+    assert main(["log", "info", str(tmp_path / "logs")]) == 0
+    assert "CUT OFF" in capsys.readouterr().out
+    assert main(["log", "recover", str(cut)]) == 0
+    fixed = tmp_path / "logs" / "cut.recovered.mcap"
+    assert cut.read_bytes() == before and cut_off_logs(tmp_path / "logs") == []  # mended beside it
+    salvaged = list(LogReader(cut, salvage=True).messages())
+    ours = list(LogReader(fixed).messages())
+    assert 0 < len(ours) < 67 and ours == salvaged
+    theirs = rosbags_messages(fixed)
+    assert [(t[0], t[2]) for t in theirs] == [(m.topic, m.log_time) for m in ours]
+    with open(fixed, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count == len(ours)
+    reader = LogReader(fixed)
+    assert qos_mod.load(reader.topics()["/dcubed/trajectory"].offered_qos)[0]["durability"] == "transient_local"
+    assert reader.metadata()["dcubed_run"]["goal"] == "3"
+    assert main(["log", "info", str(fixed)]) == 0 and "complete" in capsys.readouterr().out
+    # nothing to do for a complete log; a file that is not a log, or writing over the input, is refused
+    assert recover(sample_log).output is None and not (sample_log.parent / "log.recovered.mcap").exists()
+    (tmp_path / "notes.mcap").write_text("not a log")
+    assert main(["log", "recover", str(tmp_path / "notes.mcap")]) == 1
+    assert "not an MCAP log" in capsys.readouterr().err
+    with pytest.raises(LogError, match="another file"):
+        recover(cut, cut)
+
+
 def _chunk_offsets(path):
     data = path.read_bytes()
     pos, out = 8, []

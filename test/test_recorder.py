@@ -307,6 +307,22 @@ def test_sigkill_leaves_a_log_readable_up_to_its_last_chunk(graph):
         except (McapError, ValueError, EOFError):
             pass
     assert count == len(list(reader.messages())) == len(got) + 1
+    # The next recorder says which log was cut off and the command that mends it ...
+    g.params.update(run_dir=str(g.folder.parent / "run2"), output_dir=str(g.folder.parent))
+    g.start()
+    g.wait(lambda: f"dcubed log recover {path}" in g.output(), what="the cut-off log reported")
+    assert g.stop() == 0
+    # ... which rewrites it into a complete log that rosbags (which refuses the cut-off one) reads in full
+    from dcubed_ros.cli import main
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    assert main(["log", "recover", str(path)]) == 0
+    fixed = path.with_name("log_0.recovered.mcap")
+    with AnyReader([fixed], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as bag:
+        theirs = [(c.topic, t) for c, t, _ in bag.messages()]
+    assert theirs == [(m.topic, m.log_time) for m in reader.messages()]
+    assert LogReader(fixed).metadata()["dcubed_run"]["task"] == "folding"  # complete: no salvage needed
 
 
 def test_rotation_by_size_gives_several_files_each_readable(graph):

@@ -192,6 +192,11 @@ class LogReader:
                     self.problem = msg
                 log.info("%s: %s; kept the records before it", self.path, msg)
 
+    def records(self) -> Iterator:
+        """Schema, Channel, Message and Metadata records (mcap.records) in file order, chunks opened; with
+        salvage, those before the first damaged record."""
+        return self._records()
+
     def _scan(self):
         if self._scanned is None:
             from mcap.records import Channel, Message, Metadata, Schema

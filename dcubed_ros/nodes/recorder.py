@@ -74,6 +74,7 @@ def make_node(overrides=None, context=None):
                 folder = Path(p["run_dir"])
             else:
                 folder = Path(p["output_dir"]) / (p["run_name"] or default_run_name())
+            self._report_cut_off_logs([Path(p["output_dir"])] + ([folder.parent] if p["run_dir"] else []))
             meta = {k: p[k] for k in ("task", "goal", "method") if str(p[k])}
             meta["topics"] = " ".join(topics)
             self.writer = RunWriter(folder, stem=p["file_stem"], run_metadata=meta, max_bytes=int(p["max_bytes"]),
@@ -89,6 +90,19 @@ def make_node(overrides=None, context=None):
             self._discover()
             self.create_timer(float(p["discovery_period_s"]), self._discover)
             self.create_timer(0.1, self._tick)
+
+        def _report_cut_off_logs(self, folders):
+            """Say which earlier logs a killed recorder left without their footer, and the command that
+            rewrites them complete (the readers a user opens them with refuse them as they are)."""
+            from dcubed_ros.logs.recover import cut_off_logs
+
+            found = sorted({f for folder in folders if folder.is_dir() for f in cut_off_logs(folder)})
+            for path in found[:5]:
+                self.get_logger().warning(f"{path} was cut off (a recorder killed while writing it): "
+                                          f"`dcubed log recover {path}` rewrites what is readable into a complete log")
+            if len(found) > 5:
+                self.get_logger().warning(f"... and {len(found) - 5} more cut-off logs under "
+                                          f"{', '.join(str(f) for f in folders)}")
 
         def _discover(self):
             """Subscribe to each wanted topic as soon as its type is known (parameter, or the graph)."""
