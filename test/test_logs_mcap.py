@@ -254,6 +254,60 @@ def test_rotation_by_size_gives_several_readable_files(tmp_path):
     assert stamps == [100 + i for i in range(200)]
 
 
+def test_a_run_folder_is_a_rosbag2_bag_and_any_bag_folder_reads_as_one_log(tmp_path):
+    """A closed RunWriter leaves metadata.yaml in rosbag2's format, so rosbags opens the run folder as a bag
+    (every file, in order, with counts, QoS and duration); and a bag folder rosbags wrote reads, and plays,
+    as one log through open_log."""
+    import yaml
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from dcubed_ros.logs import open_log
+    from dcubed_ros.logs.bag import LogSet
+
+    enc = encoder(JS)
+    w = RunWriter(tmp_path / "run", run_metadata={"task": "wrap"}, max_bytes=3000, chunk_size=1500)
+    w.add_topic("/js", JS)
+    w.add_topic("/traj", JT, offered_qos=[qos_mod.profile("reliable", "transient_local", 1)])
+    w.write("/traj", encoder(JT)(trajectory()), 10**9 - 5)
+    for i in range(120):
+        w.write("/js", enc(joint_state(i, names=[f"joint_{k}" for k in range(16)])), 10**9 + i * 10**7)
+    w.close()
+    assert len(w.paths) >= 3
+    info = yaml.safe_load((tmp_path / "run" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["relative_file_paths"] == [p.name for p in w.paths] and info["message_count"] == 121
+    assert info["storage_identifier"] == "mcap" and info["custom_data"]["task"] == "wrap"
+    with Reader(tmp_path / "run") as bag:
+        assert bag.message_count == 121 and bag.duration == 119 * 10**7 + 5 + 1
+        assert {c.topic: c.msgcount for c in bag.connections} == {"/js": 120, "/traj": 1}
+        assert "transient_local" in {c.topic: str(c.ext.offered_qos_profiles) for c in bag.connections}["/traj"].lower()
+    with AnyReader([tmp_path / "run"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as bag:
+        stamps = [bag.deserialize(raw, c.msgtype).header.stamp.sec for c, _, raw in bag.messages() if c.topic == "/js"]
+    assert stamps == [100 + i for i in range(120)]
+    ours = open_log(tmp_path / "run")
+    assert isinstance(ours, LogSet) and ours.topics()["/js"].message_count == 120
+    assert [d.header.stamp.sec for _, d in ours.decoded(["/js"])] == stamps
+    # a bag rosbags wrote (MCAP storage): read and played as one log
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Writer(tmp_path / "theirs", version=8, storage_plugin=StoragePlugin.MCAP) as bag:
+        conn = bag.add_connection("/hand", JS, typestore=store)
+        for i in range(5):
+            msg = store.types[JS](header=store.types["std_msgs/msg/Header"](
+                stamp=store.types["builtin_interfaces/msg/Time"](sec=i, nanosec=0), frame_id="h"),
+                name=["a"], position=np.array([0.5 * i]), velocity=np.array([]), effort=np.array([]))
+            bag.write(conn, 10**9 + i * 10**6, store.serialize_cdr(msg, JS))
+    theirs = open_log(tmp_path / "theirs")
+    assert [list(d.position) for _, d in theirs.decoded()] == [[0.5 * i] for i in range(5)]
+    played = []
+    Player(theirs, rate=100.0).run(played.append)
+    assert [m.log_time for m in played] == [10**9 + i * 10**6 for i in range(5)]
+    (tmp_path / "theirs" / "metadata.yaml").write_text((tmp_path / "theirs" / "metadata.yaml").read_text()
+                                                        .replace("theirs.mcap", "gone.mcap"))
+    with pytest.raises(LogError, match="gone.mcap, which the folder does not have"):
+        open_log(tmp_path / "theirs")
+
+
 def test_rotation_by_duration_and_periodic_flush(tmp_path):
     enc = encoder(JS)
     now = [0.0]

@@ -122,6 +122,29 @@ def test_topic_filter_and_salvage_of_a_truncated_log(log, make_node, spin_until,
     assert rx.of("traj") == [] and rx.of("progress") == []
 
 
+def test_a_bag_folder_replays_its_files_in_order(log, make_node, spin_until, tmp_path):
+    """`replay FOLDER`: a rosbag2 bag folder (here the recorder's own: rotated files + metadata.yaml) is
+    republished file after file, as one log."""
+    from dcubed_ros.logs import LogReader, RunWriter
+
+    path, topics = log
+    w = RunWriter(tmp_path / "bag", max_bytes=1500, chunk_size=700)
+    for topic, info in LogReader(path).topics().items():
+        w.add_topic(topic, info.type, info.definition, info.offered_qos or None)
+    for m in LogReader(path).messages():
+        w.write(m.topic, m.data, m.log_time, m.publish_time)
+    w.close()
+    assert len(w.paths) >= 2 and (tmp_path / "bag" / "metadata.yaml").is_file()
+    rx = Receiver(make_node, topics)
+    proc = start(tmp_path / "bag", "--rate", "4", "--ros-args", "-p", "linger_s:=0.3")
+    spin_while_running(spin_until, proc)
+    out = proc.communicate(timeout=10)[0]
+    assert proc.returncode == 0, out
+    spin_until(lambda: len(rx.of("js")) == N_JS, 5.0)
+    assert [m.header.stamp.sec for m in rx.of("js")] == [100 + i for i in range(N_JS)]
+    assert [p.step for p in rx.of("progress")] == [0, 1, 2] and len(rx.of("traj")) == 1
+
+
 def test_loop_until_sigint(log, make_node, spin_until):
     path, topics = log
     rx = Receiver(make_node, topics)

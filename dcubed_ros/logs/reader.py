@@ -294,18 +294,35 @@ class LogReader:
         return self.topics()
 
 
-def open_log(path, salvage: bool = False) -> LogReader:
+def open_log(path, salvage: bool = False):
+    """A LogReader for a file; for a folder (a run's log folder or a rosbag2 bag) a LogSet of its files in
+    order, with the same queries."""
+    if Path(path).is_dir():
+        from .bag import LogSet
+
+        return LogSet(path, salvage=salvage)
     return LogReader(path, salvage=salvage)
 
 
+RECOVERED = ".recovered"  # `dcubed log recover` writes <stem>.recovered.mcap beside a cut-off <stem>.mcap
+
+
 def log_files(path) -> list[Path]:
-    """A .mcap file -> [it]; a run folder -> its .mcap files in rotation order (``<stem>_<n>.mcap``)."""
+    """A .mcap file -> [it]; a run folder -> its .mcap files in rotation order (``<stem>_<n>.mcap``), each
+    cut-off file replaced by its recovered copy where `dcubed log recover` made one."""
     path = Path(path)
     if path.is_dir():
+        def base(p):
+            return p.stem[:-len(RECOVERED)] if p.stem.endswith(RECOVERED) else p.stem
+
         def key(p):
-            stem, _, n = p.stem.rpartition("_")
-            return (stem, int(n)) if n.isdigit() else (p.stem, -1)
-        return sorted(path.glob("*.mcap"), key=key)
+            stem, _, n = base(p).rpartition("_")
+            return (stem, int(n)) if n.isdigit() else (base(p), -1)
+        files = {}
+        for p in path.glob("*.mcap"):
+            if base(p) not in files or p.stem.endswith(RECOVERED):
+                files[base(p)] = p
+        return sorted(files.values(), key=key)
     return [path]
 
 

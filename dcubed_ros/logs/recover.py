@@ -16,7 +16,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from .reader import LogError, LogReader, log_files
+from .reader import RECOVERED, LogError, LogReader
 
 
 @dataclass
@@ -29,7 +29,7 @@ class Recovery:
 
 def recovered_path(src) -> Path:
     src = Path(src)
-    return src.with_name(src.stem + ".recovered.mcap")
+    return src.with_name(src.stem + RECOVERED + ".mcap")
 
 
 def recover(src, dst=None, force: bool = False) -> Recovery:
@@ -76,8 +76,10 @@ def recover(src, dst=None, force: bool = False) -> Recovery:
 
 def describe(path) -> str:
     """Topics (type, messages), time span and state of a log file or of a run / bag folder's files."""
+    from .bag import bag_files
+
     lines = []
-    for file in log_files(path):
+    for file in (bag_files(path) if Path(path).is_dir() else [Path(path)]):
         try:
             reader = LogReader(file, salvage=True)
             topics = reader.topics()
@@ -101,7 +103,7 @@ def cut_off_logs(folder) -> list[Path]:
     been recovered beside themselves: the logs of a recorder that was killed."""
     out = []
     for path in sorted(Path(folder).glob("**/*.mcap")):
-        if path.name.endswith(".recovered.mcap") or recovered_path(path).exists():
+        if path.stem.endswith(RECOVERED) or recovered_path(path).exists():
             continue
         try:
             if not LogReader(path, salvage=True).complete:

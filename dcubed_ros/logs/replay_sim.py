@@ -27,7 +27,9 @@ def _duration_s(d) -> float:
 
 
 def _readers(log_path, salvage):
-    files = log_files(log_path)
+    from .bag import bag_files
+
+    files = bag_files(log_path) if Path(log_path).is_dir() else log_files(log_path)
     if not files:
         raise LogError(log_path, "no .mcap file in this folder")
     return [LogReader(f, salvage=salvage) for f in files]

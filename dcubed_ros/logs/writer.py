@@ -90,6 +90,7 @@ class LogWriter:
         self._channels: dict[str, tuple[int, str]] = {}
         self._pending = 0          # bytes in the chunk in progress
         self.message_count = 0
+        self.topic_counts: dict[str, int] = {}
         self.first_log_time = None
         self.last_log_time = None
         self.closed = False
@@ -138,6 +139,7 @@ class LogWriter:
                                  int(sequence))
         self._pending = 0 if self._sink.offset != chunks_before else self._pending + len(data) + 31
         self.message_count += 1
+        self.topic_counts[topic] = self.topic_counts.get(topic, 0) + 1
         if self.first_log_time is None:
             self.first_log_time = log_time
         self.last_log_time = log_time if self.last_log_time is None else max(self.last_log_time, log_time)
@@ -201,6 +203,8 @@ class RunWriter:
         self._last_flush = clock()
         self._dirty = False
         self.message_count = 0
+        self._files: list[dict] = []  # the closed files: path, first and last log time, message count
+        self._topic_counts: dict[str, int] = {}
         self._open_next()
 
     def _open_next(self):
@@ -237,9 +241,17 @@ class RunWriter:
             return True
         return bool(self.max_duration_ns and log_time - w.first_log_time >= self.max_duration_ns)
 
+    def _finish_file(self):
+        w = self.writer
+        w.close()
+        self._files.append({"path": w.path, "first": w.first_log_time, "last": w.last_log_time,
+                            "count": w.message_count})
+        for topic, n in w.topic_counts.items():
+            self._topic_counts[topic] = self._topic_counts.get(topic, 0) + n
+
     def rotate(self):
         """Close the current file and start the next one."""
-        self.writer.close()
+        self._finish_file()
         self._open_next()
 
     def write(self, topic: str, data: bytes, log_time: int | None = None, publish_time: int | None = None):
@@ -259,8 +271,16 @@ class RunWriter:
             self._last_flush = now
 
     def close(self):
-        if self.writer is not None:
-            self.writer.close()
+        """Close the last file and write the folder's metadata.yaml: the run is then a rosbag2 bag (bag.py)."""
+        if self.writer is None or self.writer.closed:
+            return
+        self._finish_file()
+        from .bag import write_metadata
+
+        topics = {t: {"type": msg_type, "count": self._topic_counts.get(t, 0),
+                      "offered_qos": offered if isinstance(offered, str) or offered is None else qos_mod.dump(offered)}
+                  for t, (msg_type, _, offered) in self._topics.items()}
+        write_metadata(self.folder, self._files, topics, self.run_metadata)
 
 
 def default_run_name(prefix: str = "") -> str:

@@ -86,9 +86,9 @@ def make_node(overrides=None, context=None):
 
 def _open(path, salvage):
     """The checked log (every record read once, CRCs included); LogError if it is damaged."""
-    from dcubed_ros.logs import LogReader
+    from dcubed_ros.logs import open_log
 
-    reader = LogReader(path, salvage=salvage)
+    reader = open_log(path, salvage=salvage)  # a file, or a bag / run folder of files
     reader.check()
     if reader.problem:
         print(f"replay: {reader.path}: {reader.problem}; replaying what is readable", file=sys.stderr)
