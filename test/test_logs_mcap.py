@@ -389,6 +389,10 @@ def test_recorded_trajectory_and_tracking_plot(tmp_path):
         w.add_channel("/dcubed/trajectory", JT)
         w.add_channel("/leap_hand/joint_states", JS)
         w.write("/dcubed/trajectory", encoder(JT)(traj), 49 * 10**9)
+        for k in range(100):  # 45 s of the hand at rest while the plan was made: outside the window
+            msg = {"header": {"stamp": {"sec": 1 + (45 * k) // 100, "nanosec": 0}, "frame_id": ""},
+                   "name": names, "position": [0.0] * 16, "velocity": [], "effort": []}
+            w.write("/leap_hand/joint_states", encoder(JS)(msg), (1 + (45 * k) // 100) * 10**9)
         for k in range(0, 121):  # 100 Hz measurements that track the commanded path exactly, in reverse name order
             t = k * 0.01
             pos = [float(np.interp(t, times, q[:, j])) for j in range(16)]
@@ -400,7 +404,9 @@ def test_recorded_trajectory_and_tracking_plot(tmp_path):
     summary = plot_joint_tracking(path, tmp_path / "plot" / "tracking.png")
     png = tmp_path / "plot" / "tracking.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
-    assert summary["commanded_points"] == 6 and summary["measured_messages"] == 121
+    assert summary["commanded_points"] == 6 and summary["measured_messages"] == 221
+    # the plot spans the execution (0.5 s before it to the 1 s settling time after its 1.0 s), not the log
+    assert summary["window_s"] == (-0.5, 2.0) and summary["measured_in_window"] == 121
     assert max(summary["rms_error"].values()) < 1e-6
     with pytest.raises(LogError, match="no /dcubed/trajectory message"):
         recorded_trajectory(_empty_log(tmp_path))

@@ -95,10 +95,14 @@ def recorded_joint_states(log_path, topic: str = JOINT_STATES_TOPIC, joint_names
 
 
 def plot_joint_tracking(log_path, out_png, trajectory_topic: str = TRAJECTORY_TOPIC,
-                        joint_states_topic: str = JOINT_STATES_TOPIC, salvage: bool = False) -> dict:
-    """Write a PNG of commanded (the log's last trajectory) vs measured (joint states) angle of each joint
-    over time; return a summary: joints, RMS and max |error| per joint over the trajectory's span (where
-    joint states cover it), message counts, and the path written."""
+                        joint_states_topic: str = JOINT_STATES_TOPIC, salvage: bool = False,
+                        before_s: float = 0.5, settle_s: float = 1.0) -> dict:
+    """Write a PNG of commanded (the log's last trajectory) vs measured (joint states) angle of each joint,
+    and their difference, over the execution window: from `before_s` before the trajectory starts to
+    `settle_s` after its last point (the driver's default goal time tolerance), however long the log runs
+    around it (minutes of planning came first in a demo's log); return a summary: joints, RMS and max
+    |error| per joint over the trajectory's span (where joint states cover it), message counts, the window
+    and the path written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -124,22 +128,33 @@ def plot_joint_tracking(log_path, out_png, trajectory_topic: str = TRAJECTORY_TO
     cols = 4 if n > 4 else max(n, 1)
     rows_ = max(1, -(-n // cols))
     fig, axes = plt.subplots(rows_, cols, figsize=(3.2 * cols, 2.3 * rows_), sharex=True, squeeze=False)
-    lo = min(0.0, float(t_meas.min()) if len(t_meas) else 0.0)
-    hi = max(duration, float(t_meas.max()) if len(t_meas) else duration)
+    lo, hi = -float(before_s), duration + float(settle_s)
+    window = (t_meas >= lo) & (t_meas <= hi)
+    t_win, q_win = t_meas[window], measured[window]
     for k, ax in enumerate(axes.flat):
         if k >= n:
             ax.axis("off")
             continue
-        if len(t_meas):
-            ax.plot(t_meas, measured[:, k], color="tab:orange", lw=1.2, label="measured")
+        if len(t_win):
+            ax.plot(t_win, q_win[:, k], color="tab:orange", lw=1.2, label="measured")
         ax.plot(times, commanded[:, k], color="tab:blue", lw=1.0, marker=".", ms=3, label="commanded")
-        ax.set_title(f"{names[k]}  rms {rms[names[k]]:.3f}" if np.isfinite(rms[names[k]]) else names[k],
-                     fontsize=8)
+        if len(times) and np.isfinite(q_win[:, k]).any():
+            err_ax = ax.twinx()
+            err_ax.plot(t_win, q_win[:, k] - np.interp(t_win, times, commanded[:, k]), color="tab:red", lw=0.6,
+                        alpha=0.6)
+            err_ax.tick_params(labelsize=6, colors="tab:red")
+        title = names[k]
+        if np.isfinite(rms[names[k]]):
+            title += f"  rms {rms[names[k]]:.3f}  max {worst[names[k]]:.3f}"
+        elif not np.isfinite(q_win[:, k]).any():
+            title += "  (not measured)"
+        ax.set_title(title, fontsize=8)
         ax.tick_params(labelsize=7)
-        ax.set_xlim(lo, hi if hi > lo else lo + 1.0)
+        ax.set_xlim(lo, hi)
+    axes.flat[0].plot([], [], color="tab:red", lw=0.6, label="error (right axis)")
     axes.flat[0].legend(fontsize=7, loc="best")
     for ax in axes[-1]:
-        ax.set_xlabel("s from trajectory start", fontsize=7)
+        ax.set_xlabel("s from trajectory start (execution window)", fontsize=7)
     for ax in axes[:, 0]:
         ax.set_ylabel("rad", fontsize=7)
     meta = _readers(log_path, salvage)[0].metadata().get("dcubed_run", {})
@@ -153,4 +168,5 @@ def plot_joint_tracking(log_path, out_png, trajectory_topic: str = TRAJECTORY_TO
     plt.close(fig)
     return {"path": str(out_png), "joints": names, "rms_error": rms, "max_error": worst,
             "commanded_points": int(len(times)), "measured_messages": int(len(t_meas)),
-            "measured_in_span": int(span.sum()) if len(t_meas) else 0, "duration_s": duration}
+            "measured_in_span": int(span.sum()) if len(t_meas) else 0, "duration_s": duration,
+            "window_s": (lo, hi), "measured_in_window": int(window.sum())}
