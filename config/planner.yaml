@@ -8,12 +8,17 @@ planner:
     seed: 0
     budget: 0                  # simulator rollouts; 0 = the profile's default (config/profiles.yaml: optim)
     samples: 0                 # D-Cubed candidates per reverse step; 0 = the profile's default
+    base: free                 # free: the task's action space (the benchmark's; the wrist's path goes to
+                               # wrist_path_topic); fixed: the wrist held, fingers only (single-hand tasks):
+                               # what a LEAP hand without an arm executes is exactly what was planned
     arch: ""                   # Taichi backend: cpu, cuda, or "" for cuda when available
     plan_on_start: true        # plan once at start-up (otherwise wait for a Plan action goal)
     output_dir: runs           # where trajectories, progress and renders of each run are written
     step_duration_s: 0.05      # real time per env step: time_from_start = step * step_duration_s
     trajectory_topic: /dcubed/trajectory   # trajectory_msgs/JointTrajectory, transient local
     progress_topic: /dcubed/progress       # dcubed_msgs/OptimisationProgress
+    wrist_path_topic: /dcubed/wrist_path   # trajectory_msgs/MultiDOFJointTrajectory, transient local: the wrist's
+                                           # timed path (base: free) for an arm's driver to follow
     action_name: /dcubed/plan              # dcubed_msgs/action/Plan
     render_video: true         # write rollout.mp4 of the plan beside its goal
     linger_s: 2.0              # with --exit-after-plan: keep the latched trajectory up this long after publishing

@@ -7,13 +7,16 @@ recorder:
       - /dcubed/progress
       - /leap_hand/joint_states
       - /leap_hand/cmd
+      - /dcubed/wrist_path
     types:                        # one per topic (pkg/msg/Type); "" = take the type found on the graph
       - trajectory_msgs/msg/JointTrajectory
       - dcubed_msgs/msg/OptimisationProgress
       - sensor_msgs/msg/JointState
       - sensor_msgs/msg/JointState
+      - trajectory_msgs/msg/MultiDOFJointTrajectory
     latched_topics:               # subscribed transient local until publishers say otherwise (a late
       - /dcubed/trajectory        # recorder still gets the last message); others reliable, volatile
+      - /dcubed/wrist_path
     output_dir: runs              # parent of the run folders
     run_name: ""                  # run folder name; "" = <date>_<time>
     run_dir: ""                   # record into this folder exactly (overrides output_dir/run_name)

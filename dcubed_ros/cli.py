@@ -128,7 +128,7 @@ def cmd_demo(args) -> int:
     try:
         summary = run_demo(args.task, args.goal, args.profile, args.budget, args.samples, args.out,
                            "" if args.arch == "auto" else args.arch, timeout_s=args.plan_timeout, method=args.method,
-                           path_tolerance=args.path_tolerance)
+                           path_tolerance=args.path_tolerance, base=args.base)
     except InvalidRequest as e:
         print(f"dcubed demo: error: {e}", file=sys.stderr)
         return 2
@@ -180,7 +180,7 @@ def cmd_replay(args) -> int:
 
     from .logs.reader import LogError, open_log
     from .logs.replay_sim import plot_joint_tracking, recorded_trajectory
-    from .optim.planning import actions_from_trajectory
+    from .optim.planning import actions_from_trajectory, planned_base
     from .sim.render import write_video
     from .sim.tasks import make_simulator
 
@@ -195,7 +195,7 @@ def cmd_replay(args) -> int:
     plot = plot_joint_tracking(args.log, out.with_suffix(".tracking.png"))
     actions = actions_from_trajectory(task, args.profile, names, positions)
     panel = cv2.imread(str(out.with_suffix(".tracking.png")))
-    sim = make_simulator(task, args.profile, n_envs=1, arch=args.arch)
+    sim = make_simulator(task, args.profile, n_envs=1, arch=args.arch, base=planned_base(task, names))
     frames = []
 
     def frame(i, s):
@@ -324,6 +324,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="dcubed", help="dcubed (default), an ablation, a baseline or hold_still")
     p.add_argument("--budget", type=int, default=0, help="simulator rollouts; 0 = the profile's default")
     p.add_argument("--samples", type=int, default=0, help="D-Cubed candidates per step; 0 = the profile's default")
+    p.add_argument("--base", choices=["free", "fixed"], default="free",
+                   help="free (default): the task's action space, wrist included (a LEAP hand executes the fingers "
+                        "only); fixed: plan with the wrist held, so the hand executes all of the plan (single-hand "
+                        "tasks)")
     p.add_argument("--plan-timeout", type=float, default=0.0, metavar="S",
                    help="fail when no trajectory has come S seconds after the start (default 0: a deadline derived "
                         "from the budget, deadline_base_s + deadline_per_rollout_s x rollouts of config/planner.yaml; "

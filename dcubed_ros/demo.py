@@ -152,16 +152,35 @@ class _Signals:
             signal.signal(sig, handler)
 
 
+def score_execution(req, log_dir, started_ns: int) -> dict:
+    """The execution as the simulator scores it: the recorded joint states at the plan's points
+    (replay_sim.executed_trajectory), turned back into actions and rolled out in the plan's task and base."""
+    from .logs.replay_sim import executed_trajectory
+    from .optim.planning import actions_from_trajectory
+    from .optim.problem import Problem
+
+    names, _, positions = executed_trajectory(log_dir, started_ns)
+    actions = actions_from_trajectory(req.task, req.profile, names, positions, req.base)
+    prob = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch, base=req.base)
+    try:
+        final = prob.rollout(actions[None])[0]
+        return {"executed_improvement": float(prob.improvement(final)), "executed_final_distance": float(prob.metric(final))}
+    finally:
+        prob.close()
+
+
 def run_demo(task="folding", goal_index=0, profile="quick", budget=0, samples=0, out="runs", arch="",
-             timeout_s=0.0, log=print, method="dcubed", path_tolerance=0.0) -> dict:
+             timeout_s=0.0, log=print, method="dcubed", path_tolerance=0.0, base="free") -> dict:
     """Run the job; returns its summary (also written to <run>/summary.json), with "failure" when it failed.
 
     Raises InvalidRequest, before anything starts, for a request the planner could not run. `timeout_s`
-    replaces the plan's deadline (0: plan_deadline_s); `path_tolerance` (rad, 0 = none) is the execution's.
+    replaces the plan's deadline (0: plan_deadline_s); `path_tolerance` (rad, 0 = none) is the execution's;
+    `base` "fixed" plans with the wrist held (what the LEAP hand executes is then all of the plan).
     """
     from .optim.planning import PlanRequest, check_request
 
-    req = check_request(PlanRequest(task, goal_index, method, profile, 0, budget, arch or None, samples or None))
+    req = check_request(PlanRequest(task, goal_index, method, profile, 0, budget, arch or None, samples or None,
+                                    base))
     deadline_s = float(timeout_s) or plan_deadline_s(req)
     with _Signals() as signals:
         t0 = time.monotonic()
@@ -193,6 +212,11 @@ def run_demo(task="folding", goal_index=0, profile="quick", budget=0, samples=0,
             summary["plan"] = {k: plan[k] for k in ("normalised_improvement", "d0", "final_distance", "evaluations",
                                                     "elapsed_s", "files")}
         summary["mcap"] = [str(p) for p in sorted(run_dir.rglob("*.mcap"))]
+        if "failure" not in summary and "execution" in summary:
+            summary["execution"].update(score_execution(req, run_dir / "log", summary["execution"]["started_ns"]))
+            log(f"executed: normalised improvement {summary['execution']['executed_improvement']:.3f} of the "
+                f"recorded joint states replayed in the simulator (the plan: "
+                f"{summary.get('plan', {}).get('normalised_improvement', float('nan')):.3f})")
         summary["exit_codes"] = {n: p.returncode for n, p in graph.procs.items()}
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
         log(f"summary: {run_dir / 'summary.json'}")
@@ -274,7 +298,7 @@ def _drive(graph: Graph, req, t0: float, deadline_s: float, path_tolerance: floa
                 bar.set_postfix_str(f"step {m.step}/{m.total_steps}, best cost {m.best_cost:.4f}")
 
         goal = Plan.Goal(task=req.task, goal_index=req.goal_index, method=req.method, profile=req.profile,
-                         seed=req.seed, budget=req.budget)
+                         seed=req.seed, budget=req.budget, base=req.base)
         try:
             plan = call(planner, goal, plan_until, late_plan, planner_log,
                         "the planner rejected the goal (its log says why)", on_feedback)
@@ -293,9 +317,10 @@ def _drive(graph: Graph, req, t0: float, deadline_s: float, path_tolerance: floa
         duration = end.sec + 1e-9 * end.nanosec if end else 0.0
         until = time.monotonic() + duration + 60.0
         late = f"the execution of a {duration:.1f} s trajectory did not end within {duration + 60:.0f} s"
+        started_ns = time.time_ns()  # the driver's joint states are stamped on this clock
         res = call(driver, ExecuteTrajectory.Goal(trajectory=traj, path_tolerance=float(path_tolerance)), until,
                    late, driver_log, "the driver rejected the trajectory (its log says why)")
-        execution = {"error_code": int(res.error_code), "error_string": res.error_string}
+        execution = {"error_code": int(res.error_code), "error_string": res.error_string, "started_ns": started_ns}
         if res.error_code != 0:
             name = next((n for n in RESULT_CODES if getattr(ExecuteTrajectory.Result, n) == res.error_code), "?")
             raise Failure(stage, f"the execution ended with error code {res.error_code} ({name}): "

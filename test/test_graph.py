@@ -18,9 +18,15 @@ from dcubed_ros.hand import JOINT_NAMES
 @pytest.mark.slow
 def test_main_job_plans_executes_and_records(tmp_path, monkeypatch):
     monkeypatch.setenv("DCUBED_NO_ROS2_RUN", "1")
-    summary = run_demo(task="flip", goal_index=3, profile="quick", budget=2, samples=2, out=str(tmp_path),
-                       arch="cpu", timeout_s=600, log=lambda *a: None)
+    summary = run_demo(task="folding", goal_index=3, profile="quick", budget=2, samples=2, out=str(tmp_path),
+                       arch="cpu", timeout_s=600, log=lambda *a: None, base="fixed")
     assert summary["execution"]["error_code"] == 0, summary
+    # base fixed: the plan names the hand's 16 joints only, so the hand executes all of it, and the recorded
+    # joint states replayed in the simulator score what the plan scored
+    executed, planned = summary["execution"]["executed_improvement"], summary["plan"]["normalised_improvement"]
+    assert abs(executed - planned) <= 0.05, (executed, planned)
+    gap = summary["execution"]["executed_final_distance"] - summary["plan"]["final_distance"]
+    assert abs(gap) <= 0.05 * summary["plan"]["d0"], summary  # (not only where both improvements are 0)
     assert summary["exit_codes"] == {"recorder": 0, "leap_driver": 0, "planner": 0}
     run = Path(summary["run_dir"])
     plan = json.loads(next(run.glob("*/trajectory.json")).read_text())
@@ -35,11 +41,12 @@ def test_main_job_plans_executes_and_records(tmp_path, monkeypatch):
             msgs.setdefault(channel.topic, []).append(msg)
     assert set(msgs) >= {"/dcubed/trajectory", "/dcubed/progress", "/leap_hand/joint_states"}
     traj = msgs["/dcubed/trajectory"][-1]
-    assert list(traj.joint_names) == plan["joint_names"]
+    assert list(traj.joint_names) == plan["joint_names"] == list(JOINT_NAMES)
+    assert "/dcubed/wrist_path" not in msgs  # nothing for an arm to do
     np.testing.assert_allclose([p.positions for p in traj.points], plan["positions"], atol=1e-6)
     assert msgs["/dcubed/progress"][0].evaluations == 2
     # the simulated hand followed the fingers of the plan: the last joint states sit at the final point
-    final = np.array(plan["positions"][-1][:16])
+    final = np.array(plan["positions"][-1])
     state = msgs["/leap_hand/joint_states"][-1]
     assert list(state.name) == list(JOINT_NAMES)
     np.testing.assert_allclose(np.array(state.position), final, atol=0.06)
@@ -53,6 +60,9 @@ def test_main_job_plans_executes_and_records(tmp_path, monkeypatch):
             if conn.topic == "/dcubed/trajectory":
                 assert list(m.joint_names) == plan["joint_names"] and len(m.points) == len(plan["positions"])
     assert counts["/leap_hand/joint_states"] == len(msgs["/leap_hand/joint_states"]) > 50
+    # the run's log folder is a rosbag2 bag (metadata.yaml): rosbags opens the folder itself
+    with AnyReader([Path(log).parent], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        assert sum(1 for _ in reader.messages()) == sum(counts.values())
 
     # the recorded run replays in the simulator, rendered beside the tracking plot
     from dcubed_ros import cli

@@ -1,7 +1,7 @@
 """The planner node over DDS: a start-up plan reaches a late subscriber on the latched topic with progress
 on the way, a Plan action goal is optimised and can be cancelled, and the run's files are written.
 
-The child planner runs the real optimisation (flip task, quick profile) with a tiny budget: 2 samples.
+The child planner runs the real optimisation (quick profile) with a tiny budget: 2 samples.
 """
 import json
 import re
@@ -9,10 +9,11 @@ import signal
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from rclpy.action import ActionClient
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from trajectory_msgs.msg import JointTrajectory
+from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 
 from dcubed_msgs.action import Plan
 from dcubed_msgs.msg import OptimisationProgress
@@ -24,22 +25,35 @@ CHILD = "import sys; from dcubed_ros.nodes.planner import main; sys.exit(main(sy
 @pytest.mark.slow
 def test_planner_plans_on_start_publishes_latched_and_serves_cancellable_plans(python_child, make_node,
                                                                                spin_until, tmp_path):
-    child = python_child(CHILD, "--task", "flip", "--goal-index", "2", "--samples", "2", "--budget", "2",
+    child = python_child(CHILD, "--task", "folding", "--goal-index", "2", "--samples", "2", "--budget", "2",
                          "--output-dir", str(tmp_path), "--ros-args", "-p", "render_video:=false",
                          "-p", "arch:=cpu")
     node = make_node("planner_test")
-    progress, trajectories, feedback = [], [], []
+    progress, trajectories, feedback, wrist = [], [], [], []
     node.create_subscription(OptimisationProgress, "/dcubed/progress", progress.append, 10)
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     assert spin_until(lambda: progress or child.poll() is not None, timeout=240), child.output()
     # subscribe to the trajectory only now: the latched topic still delivers the plan
     assert spin_until(lambda: node.count_publishers("/dcubed/trajectory") > 0, timeout=30)
     node.create_subscription(JointTrajectory, "/dcubed/trajectory", trajectories.append, latched)
-    assert spin_until(lambda: trajectories, timeout=240), child.output()
+    node.create_subscription(MultiDOFJointTrajectory, "/dcubed/wrist_path", wrist.append, latched)
+    assert spin_until(lambda: trajectories and wrist, timeout=240), child.output()
     traj = trajectories[0]
-    assert progress[0].task == "flip" and progress[0].method == "dcubed" and progress[0].evaluations == 2
+    assert progress[0].task == "folding" and progress[0].method == "dcubed" and progress[0].evaluations == 2
     assert list(traj.joint_names[:16]) == list(JOINT_NAMES) and traj.joint_names[16] == "base_x"
     assert len(traj.points) == 151 and all(len(p.positions) == 22 for p in traj.points)
+    # the base is free: the wrist's timed path, for an arm under the hand, is the trajectory's base columns
+    (path,) = wrist
+    assert list(path.joint_names) == ["wrist"] and path.header.frame_id == "task" and len(path.points) == 151
+    for p, q in zip(path.points, traj.points):
+        tf = p.transforms[0]
+        assert [tf.translation.x, tf.translation.y, tf.translation.z] == pytest.approx(list(q.positions[16:19]))
+        assert p.time_from_start == q.time_from_start
+    quat = np.array([[t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w] for t in
+                     (p.transforms[0] for p in path.points)])
+    assert np.allclose(np.linalg.norm(quat, axis=1), 1.0)
+    angle = 2 * np.arctan2(np.linalg.norm(quat[:, :3], axis=1), quat[:, 3])
+    assert angle == pytest.approx(np.linalg.norm([q.positions[19:22] for q in traj.points], axis=1), abs=1e-6)
     times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in traj.points]
     assert times[0] == 0 and all(b > a for a, b in zip(times, times[1:])) and times[-1] == pytest.approx(7.5)
     runs = list(tmp_path.iterdir())
@@ -97,10 +111,11 @@ def test_plan_goals_that_cannot_run_are_rejected_at_goal_time_with_the_demo_mess
     assert spin_until(lambda: client.server_is_ready() or child.poll() is not None, timeout=60), child.output()
     goals = [Plan.Goal(task="nope"), Plan.Goal(task="flip", goal_index=99), Plan.Goal(task="flip", goal_index=-1),
              Plan.Goal(task="flip", method="nope"), Plan.Goal(task="flip", profile="nope"),
-             Plan.Goal(task="flip", budget=-1), Plan.Goal(task="flip", goal_index=2)]
+             Plan.Goal(task="flip", budget=-1), Plan.Goal(task="rope", base="fixed"),
+             Plan.Goal(task="flip", base="tilted"), Plan.Goal(task="flip", goal_index=2)]
     for goal in goals:
         req = PlanRequest(goal.task, goal.goal_index, goal.method or "dcubed", goal.profile or "quick",
-                          budget=goal.budget, samples=-1)
+                          budget=goal.budget, samples=-1, base=goal.base or "free")
         with pytest.raises(InvalidRequest) as e:
             check_request(req)
         # A response can be lost while the planner has not yet discovered this client's response reader

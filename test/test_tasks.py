@@ -85,3 +85,31 @@ def test_unknown_task_and_goal_index_are_clear_errors():
         get_task("fold")
     with pytest.raises(IndexError, match="0..4"):
         goals.load_goal("folding", 7)
+
+
+def test_a_single_hand_task_can_be_planned_with_its_base_fixed():
+    """base "fixed": a free-base single-hand task in the fixed-base action space (16 joint actions, the
+    wrist held where the task puts it), whose joint trajectory names exactly the LEAP hand's joints; a
+    two-hand task is refused (there is no one wrist to hold)."""
+    from dcubed_ros.hand import JOINT_NAMES
+    from dcubed_ros.optim.planning import actions_from_trajectory, joint_trajectory, wrist_paths
+
+    assert get_task("folding", "fixed").fixed_base and not get_task("folding").fixed_base
+    sim = make_simulator("folding", "quick", n_envs=1, arch="cpu", base="fixed")
+    try:
+        assert sim.action_dim == 16
+        before = sim.get_state()["hand_base_t"].copy()
+        sim.rollout(np.ones((1, 5, 16)))
+        np.testing.assert_array_equal(sim.get_state()["hand_base_t"], before)
+    finally:
+        sim.close()
+    actions = np.random.default_rng(0).uniform(-1, 1, (150, 16))
+    names, positions = joint_trajectory("folding", "quick", actions, "fixed")
+    assert names == list(JOINT_NAMES) and positions.shape == (151, 16) and wrist_paths(names, positions) == {}
+    np.testing.assert_allclose(actions_from_trajectory("folding", "quick", names, positions), actions, atol=1e-9)
+    free_names, free = joint_trajectory("folding", "quick", np.zeros((3, 22)))
+    assert list(wrist_paths(free_names, free)) == ["wrist"]
+    with pytest.raises(ValueError, match="2 hands"):
+        get_task("rope", "fixed")
+    with pytest.raises(ValueError, match="unknown base"):
+        get_task("folding", "tilted")

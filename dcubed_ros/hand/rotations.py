@@ -26,6 +26,14 @@ def matrix_to_axis_angle(R) -> np.ndarray:
     return w * s[..., None]
 
 
+def axis_angle_to_quaternion(aa) -> np.ndarray:
+    """Axis-angle vectors (..., 3) -> unit quaternions (..., 4) as (x, y, z, w), ROS's order."""
+    aa = np.asarray(aa, dtype=np.float64)
+    angle = np.linalg.norm(aa, axis=-1, keepdims=True)
+    scale = np.where(angle > 1e-12, np.sin(angle / 2) / np.maximum(angle, 1e-12), 0.5)
+    return np.concatenate([aa * scale, np.cos(angle / 2)], axis=-1)
+
+
 def euler_to_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
     """Static-axis x-y-z Euler angles (transforms3d's default 'sxyz') to a rotation matrix."""
     return (axis_angle_to_matrix(np.array([0, 0, rz])) @ axis_angle_to_matrix(np.array([0, ry, 0]))

@@ -94,6 +94,25 @@ def recorded_joint_states(log_path, topic: str = JOINT_STATES_TOPIC, joint_names
     return names, t[order], q[order]
 
 
+def executed_trajectory(log_path, start_ns: int | None = None, trajectory_topic: str = TRAJECTORY_TOPIC,
+                        joint_states_topic: str = JOINT_STATES_TOPIC, salvage: bool = False):
+    """What the hand did with the log's last trajectory: ``(joint_names, times, positions)`` like
+    ``recorded_trajectory``, but each point the measured joint angles at that point's time after `start_ns`
+    (when the execution started, ns; default the trajectory's stamp), linear between joint states; joints
+    with no measurement (a free base's wrist: the hand has no arm) keep the commanded values. Replayed in the
+    simulator (``actions_from_trajectory``), it scores the execution, not the plan."""
+    names, times, commanded, stamp_ns = _trajectory(log_path, trajectory_topic, -1, salvage)
+    start_ns = stamp_ns if start_ns is None else int(start_ns)
+    _, t_ns, measured = recorded_joint_states(log_path, joint_states_topic, names, salvage)
+    t = (t_ns - start_ns) / 1e9
+    out = commanded.copy()
+    for j in range(len(names)):
+        ok = np.isfinite(measured[:, j])
+        if ok.sum() >= 2:
+            out[:, j] = np.interp(times, t[ok], measured[ok, j])
+    return names, times, out
+
+
 def plot_joint_tracking(log_path, out_png, trajectory_topic: str = TRAJECTORY_TOPIC,
                         joint_states_topic: str = JOINT_STATES_TOPIC, salvage: bool = False,
                         before_s: float = 0.5, settle_s: float = 1.0) -> dict:

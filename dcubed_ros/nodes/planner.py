@@ -32,6 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--profile", help="quick (CPU) or paper (GPU) (parameter 'profile')")
     parser.add_argument("--budget", type=int, help="simulator rollouts, 0 = profile default (parameter 'budget')")
     parser.add_argument("--samples", type=int, help="D-Cubed candidates per step, 0 = profile default")
+    parser.add_argument("--base", choices=["free", "fixed"],
+                        help="free: the task's action space, the wrist's path on /dcubed/wrist_path; fixed: the "
+                             "wrist held, fingers only, what a LEAP hand without an arm executes (parameter 'base')")
     parser.add_argument("--output-dir", help="folder for the run files (parameter 'output_dir')")
     parser.add_argument("--no-plan-on-start", action="store_true", help="wait for a Plan action goal instead")
     parser.add_argument("--exit-after-plan", action="store_true",
@@ -51,12 +54,14 @@ def make_node(overrides=None):
     from rclpy.callback_groups import ReentrantCallbackGroup
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    from geometry_msgs.msg import Transform
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint, MultiDOFJointTrajectory, \
+        MultiDOFJointTrajectoryPoint
 
     from dcubed_msgs.action import Plan as PlanAction
     from dcubed_msgs.msg import OptimisationProgress
     from dcubed_ros.optim.plan_process import plan_in_subprocess
-    from dcubed_ros.optim.planning import InvalidRequest, PlanRequest, check_request
+    from dcubed_ros.optim.planning import InvalidRequest, PlanRequest, check_request, wrist_paths
 
     class Job:
         """One optimisation for the worker: its request, how to report, and how to cancel it."""
@@ -79,6 +84,7 @@ def make_node(overrides=None):
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self.traj_pub = self.create_publisher(JointTrajectory, self.p["trajectory_topic"], latched)
             self.progress_pub = self.create_publisher(OptimisationProgress, self.p["progress_topic"], 10)
+            self.wrist_pub = self.create_publisher(MultiDOFJointTrajectory, self.p["wrist_path_topic"], latched)
             self.jobs: "queue.Queue[Job]" = queue.Queue()
             self.current: Job | None = None
             self.published = threading.Event()
@@ -98,10 +104,10 @@ def make_node(overrides=None):
             p = self.p
             if goal is None:
                 return PlanRequest(p["task"], int(p["goal_index"]), p["method"], p["profile"], int(p["seed"]),
-                                   int(p["budget"]), p["arch"] or None, int(p["samples"]) or None)
+                                   int(p["budget"]), p["arch"] or None, int(p["samples"]) or None, p["base"])
             return PlanRequest(goal.task or p["task"], int(goal.goal_index), goal.method or p["method"],
                                goal.profile or p["profile"], int(goal.seed), int(goal.budget) or int(p["budget"]),
-                               p["arch"] or None, int(p["samples"]) or None)
+                               p["arch"] or None, int(p["samples"]) or None, goal.base or p["base"])
 
         # ------------------------------------------------------------------ worker (one plan at a time)
         def _work(self):
@@ -143,6 +149,9 @@ def make_node(overrides=None):
                                            f"{plan.improvement:.3f} after {plan.evaluations} rollouts; files in {out}")
             job.trajectory = self._trajectory_msg(plan)
             if not plan.cancelled:
+                wrist = self._wrist_msg(plan, job.trajectory.header.stamp)
+                if wrist is not None:  # base free: the wrist's path first, for an arm to follow beside the hand
+                    self.wrist_pub.publish(wrist)
                 self.traj_pub.publish(job.trajectory)
                 self.published.set()
             self.get_logger().info(job.message + f" ({', '.join(p.name for p in files.values())})")
@@ -155,6 +164,28 @@ def make_node(overrides=None):
             for i, row in enumerate(plan.positions):
                 t = i * dt
                 point = JointTrajectoryPoint(positions=[float(v) for v in row])
+                point.time_from_start = Duration(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
+                msg.points.append(point)
+            return msg
+
+        def _wrist_msg(self, plan, stamp):
+            """The wrists' timed paths (planning.wrist_paths) as one MultiDOFJointTrajectory in the task
+            frame, a transform per wrist per env step; None when the base was fixed."""
+            paths = wrist_paths(plan.joint_names, plan.positions)
+            if not paths:
+                return None
+            msg = MultiDOFJointTrajectory()
+            msg.header.stamp, msg.header.frame_id = stamp, "task"
+            msg.joint_names = list(paths)
+            dt = float(self.p["step_duration_s"])
+            for i in range(len(plan.positions)):
+                point = MultiDOFJointTrajectoryPoint()
+                for translation, rotation in paths.values():
+                    tf = Transform()
+                    tf.translation.x, tf.translation.y, tf.translation.z = (float(v) for v in translation[i])
+                    tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = (float(v) for v in rotation[i])
+                    point.transforms.append(tf)
+                t = i * dt
                 point.time_from_start = Duration(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
                 msg.points.append(point)
             return msg
@@ -221,7 +252,7 @@ def main(argv=None) -> int:
 
     overrides = {k: v for k, v in {"task": args.task, "goal_index": args.goal_index, "method": args.method,
                                    "profile": args.profile, "budget": args.budget, "samples": args.samples,
-                                   "output_dir": args.output_dir}.items() if v is not None}
+                                   "base": args.base, "output_dir": args.output_dir}.items() if v is not None}
     if args.no_plan_on_start:
         overrides["plan_on_start"] = False
     stop = lifecycle.init("planner", rest)  # a running optimisation is cancelled before ROS goes

@@ -47,6 +47,7 @@ class PlanRequest:
     budget: int = 0  # simulator rollouts; 0 = the profile's default
     arch: str | None = None
     samples: int | None = None  # D-Cubed's B; None = the profile's
+    base: str = "free"  # free: the task's action space; fixed: the wrist held (what a LEAP hand with no arm can do)
 
 
 @dataclass
@@ -80,7 +81,7 @@ def check_request(req: PlanRequest) -> PlanRequest:
     from ..sim import goals
 
     try:
-        get_task(req.task)
+        get_task(req.task, req.base or "free")
         optimiser_settings(req.method, req.profile)
         n = len(goals.load(req.task, req.profile)["goals"])
     except (ValueError, FileNotFoundError) as e:
@@ -118,9 +119,11 @@ def optimiser_settings(method: str, profile: str) -> dict:
     return out
 
 
-def joint_trajectory(task: str, profile: str, actions: np.ndarray):
-    """Joint names and absolute positions (T + 1, J) that an action sequence (T, A) drives the hands through."""
-    spec = get_task(task)
+def joint_trajectory(task: str, profile: str, actions: np.ndarray, base: str = "free"):
+    """Joint names and absolute positions (T + 1, J) that an action sequence (T, A) drives the hands through;
+    the wrist's six (base_x .. base_rz, relative to where the task places it) only where it moves, so a
+    fixed-base plan names exactly the joints a LEAP hand has."""
+    spec = get_task(task, base)
     scene = build_scene(spec, profile)
     act = config.profile(profile)["action"]
     rig = HandRig(1, scene.hands, scene.hand_scale, scene.fixed_base, 1, act["joint_delta_rad"],
@@ -128,14 +131,15 @@ def joint_trajectory(task: str, profile: str, actions: np.ndarray):
     names = []
     for side in rig.sides:
         prefix = "left_" if side == "left" else ""
-        names += joint_names(side) + [prefix + n for n in BASE_NAMES]
+        names += joint_names(side) + ([] if spec.fixed_base else [prefix + n for n in BASE_NAMES])
     R0, t0 = rig.base_R[0].copy(), rig.base_t[0].copy()
 
     def snapshot():
         row = []
         for h in range(rig.H):
-            rotvec = matrix_to_axis_angle(rig.base_R[0, h] @ R0[h].T)
-            row += list(rig.q[0, h]) + list(rig.base_t[0, h] - t0[h]) + list(rotvec)
+            row += list(rig.q[0, h])
+            if not spec.fixed_base:
+                row += list(rig.base_t[0, h] - t0[h]) + list(matrix_to_axis_angle(rig.base_R[0, h] @ R0[h].T))
         return row
 
     rows = [snapshot()]
@@ -145,22 +149,50 @@ def joint_trajectory(task: str, profile: str, actions: np.ndarray):
     return names, np.array(rows)
 
 
-def actions_from_trajectory(task: str, profile: str, names, positions) -> np.ndarray:
+def wrist_paths(joint_names, positions) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The wrists' timed paths of a trajectory with base joints: {wrist name: (translation (T + 1, 3) in sim
+    units, orientation (T + 1, 4) quaternion x y z w)}, each relative to where the task places that wrist
+    (base_x .. base_z and the axis-angle base_rx .. base_rz of the joint trajectory); {} for a fixed base.
+    This is what an arm under the hand would follow (the planner publishes it beside the joint trajectory)."""
+    from ..hand.rotations import axis_angle_to_quaternion
+
+    col = {str(n): i for i, n in enumerate(joint_names)}
+    pos = np.asarray(positions, dtype=np.float64)
+    out = {}
+    for prefix in ("", "left_"):
+        names = [prefix + n for n in BASE_NAMES]
+        if all(n in col for n in names):
+            cols = [col[n] for n in names]
+            out[prefix + "wrist"] = (pos[:, cols[:3]], axis_angle_to_quaternion(pos[:, cols[3:]]))
+    return out
+
+
+def planned_base(task: str, joint_names) -> str:
+    """How a trajectory (e.g. read from a log) was planned: a single-hand one without wrist joints had its
+    base fixed."""
+    wrist = any(str(n).startswith("base_") for n in joint_names)
+    return "fixed" if not wrist and get_task(task).n_hands == 1 else "free"
+
+
+def actions_from_trajectory(task: str, profile: str, names, positions, base: str | None = None) -> np.ndarray:
     """The inverse of `joint_trajectory`: per-step actions (T, A) that drive the task's hands through
-    recorded absolute positions (T + 1, J) (e.g. a trajectory read back from a log)."""
+    recorded absolute positions (T + 1, J) (e.g. a trajectory read back from a log). `base` None: a
+    single-hand trajectory without wrist joints was planned with the base fixed."""
     from ..hand.rotations import axis_angle_to_matrix
 
-    spec = get_task(task)
+    base = planned_base(task, names) if base is None else base
+    spec = get_task(task, base)
     act = config.profile(profile)["action"]
-    expected, _ = joint_trajectory(task, profile, np.zeros((0, spec.n_hands * (16 if spec.fixed_base else 22))))
+    per = 16 if spec.fixed_base else 22
+    expected, _ = joint_trajectory(task, profile, np.zeros((0, spec.n_hands * per)), base)
     col = {n: i for i, n in enumerate(names)}
-    missing = [n for n in expected if n not in col and not (spec.fixed_base and "base_" in n)]
+    missing = [n for n in expected if n not in col]
     if missing:
         raise ValueError(f"the trajectory lacks joints of task {task!r}: {', '.join(missing[:4])}...")
     pos = np.asarray(positions, dtype=np.float64)
     per_hand = []
     for h in range(spec.n_hands):
-        hand = expected[h * 22:(h + 1) * 22]
+        hand = expected[h * per:(h + 1) * per]
         q = pos[:, [col[n] for n in hand[:16]]]
         parts = [np.diff(q, axis=0) / act["joint_delta_rad"]]
         if not spec.fixed_base:
@@ -216,13 +248,15 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
         skills = skills or load_skills(req.profile)
     start = time.perf_counter()
     problem_cls = DifferentiableProblem if differentiable else Problem
-    problem = problem_cls(req.task, req.goal_index, req.profile, n_envs=samples, arch=req.arch)
-    mean_problem = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch)
+    base = req.base or "free"
+    problem = problem_cls(req.task, req.goal_index, req.profile, n_envs=samples, arch=req.arch, base=base)
+    mean_problem = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch, base=base)
     grad_problem = None
     try:
         if req.method in DCUBED_VARIANTS:
             if cfg.guidance_scale > 0:
-                grad_problem = DifferentiableProblem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch)
+                grad_problem = DifferentiableProblem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch,
+                                                     base=base)
             result = DCubed(skills, problem, mean_problem, cfg, grad_problem).run(progress, should_stop)
         else:
             result = opt_cls(problem, cfg, skills=skills).run(progress, should_stop)
@@ -233,7 +267,7 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
         for p in (problem, mean_problem, grad_problem):
             if p is not None:
                 p.close()
-    names, positions = joint_trajectory(req.task, req.profile, result.actions)
+    names, positions = joint_trajectory(req.task, req.profile, result.actions, base)
     return Plan(req, result.actions, names, positions, result.cost, d0, dT,
                 float(max(0.0, (d0 - dT) / max(d0, 1e-12))), result.evaluations,
                 [asdict(r) for r in result.history], result.cancelled, time.perf_counter() - start, final,
@@ -299,7 +333,7 @@ def render_plan(plan: Plan, path, every: int = 3):
     from ..sim.tasks import make_simulator
 
     req = plan.request
-    sim = make_simulator(req.task, req.profile, n_envs=1, arch=req.arch)
+    sim = make_simulator(req.task, req.profile, n_envs=1, arch=req.arch, base=req.base or "free")
     goal = load_goal(req.task, req.goal_index, req.profile)
     goal_panel = render_views(goal, None, views=("front",), title=f"goal {req.goal_index}")
     frames = []

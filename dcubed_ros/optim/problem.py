@@ -18,11 +18,11 @@ from .cost import ShapeCost, check_cloud, normalised_improvement
 
 class Problem:
     def __init__(self, task: str, goal_index: int = 0, profile: str = "quick", n_envs: int = 1,
-                 arch: str | None = None, goal: np.ndarray | None = None):
-        self.spec = get_task(task)
+                 arch: str | None = None, goal: np.ndarray | None = None, base: str = "free"):
+        self.spec = get_task(task, base)
         self.task, self.goal_index, self.profile = task, goal_index, profile
         self.goal = check_cloud(goal if goal is not None else goal_store.load_goal(task, goal_index, profile))
-        self.sim = make_simulator(task, profile, n_envs=n_envs, arch=arch)
+        self.sim = make_simulator(task, profile, n_envs=n_envs, arch=arch, base=base)
         self.initial_state = self.sim.get_state()
         self.cost = ShapeCost(self.goal, self.sim.N, profile)
         self.horizon, self.action_dim, self.n_envs = self.spec.horizon, self.sim.action_dim, n_envs
@@ -78,10 +78,11 @@ class DifferentiableProblem:
     so independent optimisations can share the simulator's batch (GradOpt.run_lanes)."""
 
     def __init__(self, task: str, goal_index: int = 0, profile: str = "quick", n_envs: int = 1,
-                 arch: str | None = None, goal: np.ndarray | None = None, lane_goals: list[int] | None = None):
+                 arch: str | None = None, goal: np.ndarray | None = None, lane_goals: list[int] | None = None,
+                 base: str = "free"):
         from ..sim.differentiable import make_differentiable_simulator
 
-        self.spec = get_task(task)
+        self.spec = get_task(task, base)
         self.task, self.goal_index, self.profile = task, goal_index, profile
         if lane_goals is None:
             goals = [check_cloud(goal if goal is not None else goal_store.load_goal(task, goal_index, profile))]
@@ -89,7 +90,7 @@ class DifferentiableProblem:
             goals = [check_cloud(goal_store.load_goal(task, int(g), profile)) for g in lane_goals]
         self.goal, self.lanes = goals[0], len(goals)
         self.lane_goals = [goal_index] if lane_goals is None else [int(g) for g in lane_goals]
-        self.sim = make_differentiable_simulator(task, profile, n_envs=n_envs * self.lanes, arch=arch)
+        self.sim = make_differentiable_simulator(task, profile, n_envs=n_envs * self.lanes, arch=arch, base=base)
         self.lane_costs = [ShapeCost(g, self.sim.N, profile) for g in goals]
         self.cost = self.lane_costs[0]
         self.horizon, self.action_dim, self.n_envs = self.spec.horizon, self.sim.action_dim, n_envs  # per lane

@@ -138,9 +138,10 @@ class _Rollout(torch.autograd.Function):
         return torch.from_numpy(gR).to(ctx.dtype), torch.from_numpy(gt).to(ctx.dtype), None
 
 
-def make_differentiable_simulator(task: str, profile: str = "quick", n_envs: int = 1, arch: str | None = None):
+def make_differentiable_simulator(task: str, profile: str = "quick", n_envs: int = 1, arch: str | None = None,
+                                  base: str = "free"):
     """The differentiable simulator of a benchmark task (same scene and settings as make_simulator)."""
     from .tasks import build_scene, get_task
 
-    spec = get_task(task)
+    spec = get_task(task, base)
     return DifferentiableSimulator(build_scene(spec, profile), n_envs, profile, arch)

@@ -9,7 +9,7 @@ Coordinates are the unit-cube domain with y up; the floor is at `floor` (the pro
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -266,10 +266,25 @@ def _register() -> dict[str, TaskSpec]:
 TASKS: dict[str, TaskSpec] = _register()
 
 
-def get_task(name: str) -> TaskSpec:
+BASES = ("free", "fixed")  # free: the task's own action space; fixed: the wrist held where the task puts it
+
+
+def get_task(name: str, base: str = "free") -> TaskSpec:
+    """The task `name`; with base "fixed", a single-hand task in the fixed-base action space (16 joint
+    actions, the wrist held where the task places it, as Flip's): a real LEAP hand has no arm, so such a plan
+    is exactly what the hand executes. The goals stay the task's own."""
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; the tasks are {', '.join(TASKS)}")
-    return TASKS[name]
+    if base not in BASES:
+        raise ValueError(f"unknown base {base!r}; one of {', '.join(BASES)}")
+    spec = TASKS[name]
+    if base == "free" or spec.fixed_base:
+        return spec
+    if spec.n_hands != 1:
+        raise ValueError(f"task {name!r} has {spec.n_hands} hands: base fixed plans single-hand tasks only")
+    make = spec.make_scene
+    return replace(spec, fixed_base=True, make_scene=lambda floor, n: replace(make(floor, n), fixed_base=True),
+                   demos=[])
 
 
 def build_scene(spec: TaskSpec, profile: str) -> Scene:
@@ -280,9 +295,9 @@ def build_scene(spec: TaskSpec, profile: str) -> Scene:
     return spec.make_scene(floor, int(cfg["particles"]))
 
 
-def make_simulator(name: str, profile: str = "quick", n_envs: int = 1, arch: str | None = None):
-    """A simulator of task `name` in the given profile, with B = n_envs environments."""
+def make_simulator(name: str, profile: str = "quick", n_envs: int = 1, arch: str | None = None, base: str = "free"):
+    """A simulator of task `name` in the given profile, with B = n_envs environments (base: get_task)."""
     from .simulator import Simulator
 
-    spec = get_task(name)
+    spec = get_task(name, base)
     return Simulator(build_scene(spec, profile), n_envs=n_envs, profile=profile, arch=arch)
