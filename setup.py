@@ -69,6 +69,7 @@ setup(
         # not import under pandas 3 (pandas.util._decorators.deprecate_kwarg changed its arguments): pandas 2.
         "rliable==1.2.0",
         "pandas==2.3.3",
+        "trimesh==5.2.5",  # goals from a user's mesh (dcubed goals import): loading .ply/.obj/.stl, watertightness
     ],
     extras_require={
         "ros": ROS_WHEELS,

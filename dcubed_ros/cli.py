@@ -103,6 +103,33 @@ def cmd_goals(args) -> int:
     return 0
 
 
+def cmd_goals_user(args) -> int:
+    """Goals of your own: `import` a mesh (.ply/.obj/.stl, sampled through its volume) or a point cloud
+    (.npy/.ply) for a task under a name the planner accepts (Plan goal_name, PlanRequest.goal_name), placed
+    with its centroid on the task's start shape (or --as-is), scaled about its centroid and offset; `list`
+    shows the imported ones. They live in the user data folder ($DCUBED_DATA_DIR, else
+    ~/.local/share/dcubed_ros), beside the shipped goals, never in the package."""
+    from .sim import user_goals
+
+    if args.goals_command == "list":
+        found = user_goals.list_goals(args.task)
+        for g in found:
+            print(f"{g['task']:>9s}  {g['name']:<20s} {g.get('points', '?'):>6} points  {g.get('kind', '?')}, "
+                  f"scale {g.get('scale', 1):g}, from {g.get('source', '?')}")
+        if not found:
+            print(f"no imported goals in {user_goals.data_dir() / 'goals'}")
+        return 0
+    try:
+        path = user_goals.import_goal(args.file, args.task, args.name, args.scale, args.offset, args.as_is,
+                                      args.profile)
+    except ValueError as e:  # GoalError, or an unknown task
+        print(f"dcubed goals import: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {path}: goal {args.name!r} of task {args.task}; plan it with goal_name {args.name!r} "
+          f"(Plan action) or PlanRequest(goal_name=...)")
+    return 0
+
+
 def cmd_sheet(args) -> int:
     """Draw the contact sheet of the shipped goals (every task's start and its five goals)."""
     from .sim import goals
@@ -300,6 +327,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-sheet", action="store_true", help="do not draw the contact sheet")
     _add_common(p)
     p.set_defaults(func=cmd_goals)
+    goals_sub = p.add_subparsers(dest="goals_command", metavar="{import,list}",
+                                 help="(without one: regenerate the shipped goals)")
+    q = goals_sub.add_parser("import", help="a goal of your own from a mesh or point cloud file",
+                             description=cmd_goals_user.__doc__)
+    q.add_argument("file", help="a mesh (.ply, .obj, .stl: sampled through its volume) or a cloud (.npy, .ply)")
+    q.add_argument("--task", required=True, help="the task it is a goal of")
+    q.add_argument("--name", required=True, help="the goal's name (letters, digits, _ - .)")
+    q.add_argument("--scale", type=float, default=1.0, help="scale about the shape's centroid (default 1: the "
+                                                            "file is in sim units)")
+    q.add_argument("--offset", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "Z"),
+                   help="added after placing (sim units)")
+    q.add_argument("--as-is", action="store_true", help="keep the file's coordinates (already in the task frame) "
+                                                        "instead of centring on the task's start shape")
+    _add_common(q)
+    q.set_defaults(func=cmd_goals_user)
+    q = goals_sub.add_parser("list", help="the imported goals", description=cmd_goals_user.__doc__)
+    q.add_argument("--task", help="only this task's")
+    q.set_defaults(func=cmd_goals_user)
 
     p = sub.add_parser("train", help="train the skill VAE, the latent diffusion model, or the raw-action one",
                        description="Train the skill VAE, the LDM over skill latents, or the diffusion model over raw "

@@ -156,12 +156,13 @@ def score_execution(req, log_dir, started_ns: int) -> dict:
     """The execution as the simulator scores it: the recorded joint states at the plan's points
     (replay_sim.executed_trajectory), turned back into actions and rolled out in the plan's task and base."""
     from .logs.replay_sim import executed_trajectory
-    from .optim.planning import actions_from_trajectory
+    from .optim.planning import actions_from_trajectory, resolve_goal
     from .optim.problem import Problem
 
     names, _, positions = executed_trajectory(log_dir, started_ns)
     actions = actions_from_trajectory(req.task, req.profile, names, positions, req.base)
-    prob = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch, base=req.base)
+    prob = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch, base=req.base,
+                   goal=resolve_goal(req))
     try:
         final = prob.rollout(actions[None])[0]
         return {"executed_improvement": float(prob.improvement(final)), "executed_final_distance": float(prob.metric(final))}

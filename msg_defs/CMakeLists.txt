@@ -6,12 +6,13 @@ find_package(rosidl_default_generators REQUIRED)
 find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(trajectory_msgs REQUIRED)
+find_package(sensor_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/OptimisationProgress.msg"
   "action/Plan.action"
   "action/ExecuteTrajectory.action"
-  DEPENDENCIES builtin_interfaces std_msgs trajectory_msgs
+  DEPENDENCIES builtin_interfaces std_msgs trajectory_msgs sensor_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -18,6 +18,7 @@
   <depend>builtin_interfaces</depend>
   <depend>std_msgs</depend>
   <depend>trajectory_msgs</depend>
+  <depend>sensor_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 

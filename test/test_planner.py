@@ -166,3 +166,54 @@ def test_a_planner_stopped_during_a_plan_goal_exits_at_once_and_its_plan_process
         time.sleep(0.05)
     assert took < 10 and _gone(pid), f"planner exited after {took:.1f} s; plan process gone: {_gone(pid)}"
     print(f"planner exited {took:.2f} s after SIGTERM, its plan process with it")
+
+
+def test_a_goal_imported_from_a_mesh_is_planned_through_the_plan_action(python_child, make_node, spin_until,
+                                                                        tmp_path, monkeypatch):
+    """`dcubed goals import` a mesh, then a Plan goal names it: the plan is optimised against that shape. A goal
+    cloud with NaN, or a name and a cloud at once, is rejected at goal time with the reason in the log."""
+    import trimesh
+    from sensor_msgs.msg import PointCloud2, PointField
+
+    from dcubed_ros import cli
+
+    monkeypatch.setenv("DCUBED_DATA_DIR", str(tmp_path / "data"))
+    trimesh.creation.icosphere(subdivisions=2, radius=40.0).export(tmp_path / "ball.stl")  # mm
+    assert cli.main(["goals", "import", str(tmp_path / "ball.stl"), "--task", "folding", "--name", "ball",
+                     "--scale", "0.001"]) == 0
+    child = python_child(CHILD, "--no-plan-on-start", "--samples", "2", "--output-dir", str(tmp_path / "runs"),
+                         "--ros-args", "-p", "render_video:=false", "-p", "arch:=cpu")
+    node = make_node("planner_user_goal_test")
+    client = ActionClient(node, Plan, "/dcubed/plan")
+    assert spin_until(lambda: client.server_is_ready() or child.poll() is not None, timeout=60), child.output()
+    nan = np.full((200, 3), np.nan, np.float32)
+    fields = [PointField(name=n, offset=4 * i, datatype=PointField.FLOAT32, count=1) for i, n in enumerate("xyz")]
+    cloud = PointCloud2(height=1, width=200, fields=fields, point_step=12, row_step=2400, data=nan.tobytes())
+    for goal, reason in ((Plan.Goal(task="folding", goal_cloud=cloud), "NaN"),
+                         (Plan.Goal(task="folding", goal_name="ball", goal_cloud=cloud), "not both")):
+        for _ in range(3):  # a lost goal response is sent again (see the test above)
+            future = client.send_goal_async(goal)
+            if spin_until(future.done, timeout=10):
+                break
+        assert future.done() and not future.result().accepted
+        _wait_output(child, f"Plan goal rejected: .*{reason}", timeout=5)
+    future = client.send_goal_async(Plan.Goal(task="folding", goal_name="ball", budget=2))
+    assert spin_until(future.done, timeout=30) and future.result().accepted
+    result_future = future.result().get_result_async()
+    assert spin_until(result_future.done, timeout=300), child.output()
+    result = result_future.result().result
+    assert result.success, result.message
+    (run,) = (tmp_path / "runs").iterdir()
+    assert run.name.endswith("-folding-ball")
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["request"]["goal_name"] == "ball" and summary["evaluations"] == 2
+    # the plan was scored against the ball, not against a stored goal of the task
+    from dcubed_ros.optim.cost import ShapeCost
+    from dcubed_ros.sim import user_goals
+    from dcubed_ros.sim.tasks import build_scene, get_task
+
+    start = build_scene(get_task("folding"), "quick").particles
+    d0 = float(ShapeCost(user_goals.load_named_goal("folding", "ball"), len(start)).metric(start))
+    assert summary["d0"] == pytest.approx(d0, rel=1e-4)
+    child.send_signal(signal.SIGINT)
+    assert child.wait(timeout=30) == 0, child.output()

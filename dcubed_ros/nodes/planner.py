@@ -62,6 +62,7 @@ def make_node(overrides=None):
     from dcubed_msgs.msg import OptimisationProgress
     from dcubed_ros.optim.plan_process import plan_in_subprocess
     from dcubed_ros.optim.planning import InvalidRequest, PlanRequest, check_request, wrist_paths
+    from dcubed_ros.sim.user_goals import GoalError, cloud_from_pointcloud2
 
     class Job:
         """One optimisation for the worker: its request, how to report, and how to cancel it."""
@@ -107,7 +108,8 @@ def make_node(overrides=None):
                                    int(p["budget"]), p["arch"] or None, int(p["samples"]) or None, p["base"])
             return PlanRequest(goal.task or p["task"], int(goal.goal_index), goal.method or p["method"],
                                goal.profile or p["profile"], int(goal.seed), int(goal.budget) or int(p["budget"]),
-                               p["arch"] or None, int(p["samples"]) or None, goal.base or p["base"])
+                               p["arch"] or None, int(p["samples"]) or None, goal.base or p["base"],
+                               goal.goal_name, cloud_from_pointcloud2(goal.goal_cloud))
 
         # ------------------------------------------------------------------ worker (one plan at a time)
         def _work(self):
@@ -141,7 +143,7 @@ def make_node(overrides=None):
                 if job.on_progress:
                     job.on_progress(msg)
 
-            out = Path(self.p["output_dir"]) / time.strftime(f"%Y%m%d-%H%M%S-{req.task}-{req.goal_index}")
+            out = Path(self.p["output_dir"]) / time.strftime(f"%Y%m%d-%H%M%S-{req.task}-{req.goal_name or req.goal_index}")
             plan, files = plan_in_subprocess(
                 req, out, float(self.p["step_duration_s"]), bool(self.p["render_video"]), progress=progress,
                 should_stop=job.cancel.is_set, on_start=lambda pid: self.get_logger().info(f"planning in process {pid}"))
@@ -196,7 +198,7 @@ def make_node(overrides=None):
             carries no text, so the reason goes to the log (and /rosout), worded as `dcubed demo` words it."""
             try:
                 check_request(self._request_from(goal))
-            except InvalidRequest as e:
+            except (InvalidRequest, GoalError) as e:
                 self.get_logger().error(f"Plan goal rejected: {e}")
                 return GoalResponse.REJECT
             return GoalResponse.ACCEPT

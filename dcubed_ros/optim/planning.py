@@ -48,6 +48,17 @@ class PlanRequest:
     arch: str | None = None
     samples: int | None = None  # D-Cubed's B; None = the profile's
     base: str = "free"  # free: the task's action space; fixed: the wrist held (what a LEAP hand with no arm can do)
+    goal_name: str = ""  # an imported goal (sim/user_goals.py) instead of the stored goal goal_index
+    goal_points: np.ndarray | None = None  # or a goal cloud (N, 3), task frame; one kind of goal only
+
+    def goal_kind(self) -> str:
+        return "cloud" if self.goal_points is not None else "name" if self.goal_name else "index"
+
+    def summary(self) -> dict:
+        """The request as plain values (a goal cloud as its point count), for JSON files."""
+        out = asdict(self)
+        out["goal_points"] = None if self.goal_points is None else int(len(self.goal_points))
+        return out
 
 
 @dataclass
@@ -74,6 +85,18 @@ class InvalidRequest(ValueError):
     Its message is what the user reads, from `dcubed demo` and from the planner's Plan action alike."""
 
 
+def resolve_goal(req: PlanRequest) -> np.ndarray | None:
+    """The goal cloud of a request by name or cloud (checked: user_goals.check_goal_cloud); None for a stored
+    goal index (the problems load it)."""
+    from ..sim import user_goals
+
+    if req.goal_points is not None:
+        return user_goals.check_goal_cloud(req.goal_points, "the goal cloud", req.profile)
+    if req.goal_name:
+        return user_goals.load_named_goal(req.task, req.goal_name, req.profile)
+    return None
+
+
 def check_request(req: PlanRequest) -> PlanRequest:
     """Raise InvalidRequest unless `req` names a task, goal, method and profile that exist and a budget and
     sample count of 0 (the profile's default) or more. Cheap (no simulator), so callers check before they
@@ -88,6 +111,14 @@ def check_request(req: PlanRequest) -> PlanRequest:
         raise InvalidRequest(str(e)) from None
     if not 0 <= int(req.goal_index) < n:
         raise InvalidRequest(f"task {req.task!r} has goals 0..{n - 1}, not {req.goal_index}")
+    if req.goal_name and req.goal_points is not None:
+        raise InvalidRequest("give one goal: a goal name or a goal cloud, not both")
+    if req.goal_kind() != "index" and int(req.goal_index) != 0:
+        raise InvalidRequest(f"give one goal: goal index {req.goal_index} or a goal {req.goal_kind()}, not both")
+    try:
+        resolve_goal(req)
+    except ValueError as e:
+        raise InvalidRequest(str(e)) from None
     for name in ("budget", "samples"):
         if int(getattr(req, name) or 0) < 0:
             raise InvalidRequest(f"{name} must be 0 (the profile's default) or more, not {getattr(req, name)}")
@@ -248,15 +279,15 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
         skills = skills or load_skills(req.profile)
     start = time.perf_counter()
     problem_cls = DifferentiableProblem if differentiable else Problem
-    base = req.base or "free"
-    problem = problem_cls(req.task, req.goal_index, req.profile, n_envs=samples, arch=req.arch, base=base)
-    mean_problem = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch, base=base)
+    base, goal = req.base or "free", resolve_goal(req)
+    problem = problem_cls(req.task, req.goal_index, req.profile, n_envs=samples, arch=req.arch, base=base, goal=goal)
+    mean_problem = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch, base=base, goal=goal)
     grad_problem = None
     try:
         if req.method in DCUBED_VARIANTS:
             if cfg.guidance_scale > 0:
                 grad_problem = DifferentiableProblem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch,
-                                                     base=base)
+                                                     base=base, goal=goal)
             result = DCubed(skills, problem, mean_problem, cfg, grad_problem).run(progress, should_stop)
         else:
             result = opt_cls(problem, cfg, skills=skills).run(progress, should_stop)
@@ -311,7 +342,7 @@ def save_plan(plan: Plan, out_dir, step_duration_s: float = 0.05, render: bool =
     if render:
         names["video"] = Path(render_plan(plan, tmp / "rollout.mp4")).name
     paths = {k: out / v for k, v in names.items()}
-    summary = {"request": asdict(plan.request), "cost": plan.cost, "d0": plan.d0,
+    summary = {"request": plan.request.summary(), "cost": plan.cost, "d0": plan.d0,
                "final_distance": plan.final_distance, "normalised_improvement": plan.improvement,
                "evaluations": plan.evaluations, "cancelled": plan.cancelled, "elapsed_s": plan.elapsed_s,
                "history": plan.history, "files": {k: str(v) for k, v in paths.items()}}
@@ -334,8 +365,10 @@ def render_plan(plan: Plan, path, every: int = 3):
 
     req = plan.request
     sim = make_simulator(req.task, req.profile, n_envs=1, arch=req.arch, base=req.base or "free")
-    goal = load_goal(req.task, req.goal_index, req.profile)
-    goal_panel = render_views(goal, None, views=("front",), title=f"goal {req.goal_index}")
+    goal = resolve_goal(req)
+    goal = load_goal(req.task, req.goal_index, req.profile) if goal is None else goal
+    label = {"index": f"goal {req.goal_index}", "name": f"goal {req.goal_name}", "cloud": "goal cloud"}[req.goal_kind()]
+    goal_panel = render_views(goal, None, views=("front",), title=label)
     frames = []
 
     def frame(i, s):
