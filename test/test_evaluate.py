@@ -72,6 +72,19 @@ def test_rows_measured_on_other_goal_files_are_run_again_and_left_out_of_the_tab
     assert "0.200" in md and "0.900" not in md and "0.800" not in md
 
 
+def test_wrap_is_also_tabled_relative_to_holding_still():
+    """On Wrap the dough's settling alone scores most of the normalised improvement: the table also gives each
+    method's gain over holding still on the same goal, max(0, (d_hold - dT) / d_hold)."""
+    rows = [{**_row("hold_still", "wrap", 0, 0.5), "final_distance": 0.05},
+            {**_row("dcubed", "wrap", 0, 0.6), "final_distance": 0.04},
+            {**_row("dcubed", "wrap", 1, 0.7), "final_distance": 0.03},
+            {**_row("mppi", "wrap", 0, 0.4), "final_distance": 0.06}]
+    md = table(rows)
+    assert "Wrap relative to holding still" in md
+    assert "| quick, 30 | dcubed | 0.300 ± 0.100 (n=2) |" in md and "| quick, 30 | mppi | 0.000 ± 0.000 (n=1) |" in md
+    assert "relative to holding still" not in table(rows[1:])  # no floor measured: nothing to compare with
+
+
 def test_table_keeps_budgets_and_sample_counts_apart():
     rows = [_row("dcubed", "flip", 0, 0.2), _row("dcubed", "flip", 1, 0.4), _row("dcubed", "flip", 0, 0.9, samples=4),
             _row("mppi", "flip", 0, 0.1), _row("dcubed", "flip", 0, 0.7, budget=90)]

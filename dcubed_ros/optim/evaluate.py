@@ -377,10 +377,44 @@ def table(rows: list[dict]) -> str:
                 v = [r["normalised_improvement"] for r in group if r["task"] == t]
                 cells.append(f"{np.mean(v):.3f} ± {np.std(v):.3f} (n={len(v)})" if v else "–")
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines += ["", "Wall-clock seconds per run (mean; the same budget in rollouts, so this is the time view):", "",
+                  "| method | " + " | ".join(t.capitalize() for t in tasks) + " |", "|---|" + "---|" * len(tasks)]
+        for label, group in labelled(here).items():
+            cells = []
+            for t in tasks:
+                v = [r["wall_s"] / r.get("cells_together", 1) for r in group if r["task"] == t and "wall_s" in r]
+                cells.append(f"{np.mean(v):.0f}" if v else "–")
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
         lines.append("")
     lines.append("Normalised improvement max(0, (d0 - dT) / d0) of the Sinkhorn metric (p = 1, blur 1e-4), mean ± std "
-                 "over goals x seeds; samples: each method's profile default unless the row says otherwise.")
+                 "over goals x seeds; samples: each method's profile default unless the row says otherwise. A "
+                 "budget is simulator compute in plain rollouts (a gradient rollout is charged its measured cost); "
+                 "cells run side by side (grad_opt, ldm_guidance) count their group's time divided among them.")
     if any(r["method"] == "hold_still" for r in rows):
         lines.append("hold_still is no optimiser: the hand does not move, and the row is what the dough's settling "
                      "alone scores, the floor every method has to beat.")
+        lines += relative_to_holding_still(rows, "wrap")
     return "\n".join(lines) + "\n"
+
+
+def relative_to_holding_still(rows: list[dict], task: str) -> list[str]:
+    """Markdown lines: each method's improvement on `task` over what holding still reaches on the same goal,
+    max(0, (d_hold - dT) / d_hold) -- on Wrap the dough's settling alone does most of the normalised
+    improvement, so this says what the motion added. Empty when no hold_still row of the task is there."""
+    from .report import labelled
+
+    hold = {(r["profile"], r["goal"]): r["final_distance"] for r in rows
+            if r["method"] == "hold_still" and r["task"] == task}
+    if not hold:
+        return []
+    out = ["", f"{task.capitalize()} relative to holding still, max(0, (d_hold - dT) / d_hold) on the same goal "
+               f"(what the motion adds to the settling):", "", "| profile, budget | method | mean ± std (n) |",
+           "|---|---|---|"]
+    for profile, budget in sorted({(r["profile"], r["budget"]) for r in rows}):
+        here = [r for r in rows if (r["profile"], r["budget"]) == (profile, budget) and r["task"] == task
+                and r["method"] != "hold_still" and (profile, r["goal"]) in hold]
+        for label, group in labelled(here).items():
+            v = [max(0.0, (hold[(profile, r["goal"])] - r["final_distance"]) / hold[(profile, r["goal"])])
+                 for r in group]
+            out.append(f"| {profile}, {budget} | {label} | {np.mean(v):.3f} ± {np.std(v):.3f} (n={len(v)}) |")
+    return out
