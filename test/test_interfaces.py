@@ -38,8 +38,8 @@ def test_plan_action_types_construct():
     from rclpy.serialization import deserialize_message, serialize_message
 
     assert Plan.Goal.get_fields_and_field_types() == {
-        "task": "string", "goal_index": "int32", "method": "string", "profile": "string",
-        "seed": "int64", "budget": "int64"}
+        "task": "string", "goal_index": "int32", "goal_name": "string", "goal_cloud": "sensor_msgs/PointCloud2",
+        "method": "string", "profile": "string", "seed": "int64", "budget": "int64", "base": "string"}
     assert Plan.Result.get_fields_and_field_types() == {
         "trajectory": "trajectory_msgs/JointTrajectory", "final_cost": "double",
         "normalised_improvement": "double", "success": "boolean", "message": "string"}
