@@ -54,8 +54,11 @@ def write_metadata(folder, files: list[dict], topics: dict[str, dict], custom: d
 
 def bag_files(folder) -> list[Path]:
     """A folder's MCAP files in bag order: metadata.yaml's relative_file_paths when it is there (LogError
-    when it names a file that is missing or is not MCAP storage), else the files' rotation order."""
+    when it names a file that is missing or is not MCAP storage), else the files' rotation order; a file
+    -> [it]."""
     folder = Path(folder)
+    if not folder.is_dir():
+        return [folder]
     meta = folder / METADATA
     if not meta.is_file():
         return log_files(folder)

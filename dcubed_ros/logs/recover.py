@@ -79,7 +79,7 @@ def describe(path) -> str:
     from .bag import bag_files
 
     lines = []
-    for file in (bag_files(path) if Path(path).is_dir() else [Path(path)]):
+    for file in bag_files(path):
         try:
             reader = LogReader(file, salvage=True)
             topics = reader.topics()

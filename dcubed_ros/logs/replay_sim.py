@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .reader import LogError, LogReader, log_files, stamp_ns
+from .reader import LogError, LogReader, stamp_ns
 
 TRAJECTORY_TOPIC = "/dcubed/trajectory"
 JOINT_STATES_TOPIC = "/leap_hand/joint_states"
@@ -29,7 +29,7 @@ def _duration_s(d) -> float:
 def _readers(log_path, salvage):
     from .bag import bag_files
 
-    files = bag_files(log_path) if Path(log_path).is_dir() else log_files(log_path)
+    files = bag_files(log_path)
     if not files:
         raise LogError(log_path, "no .mcap file in this folder")
     return [LogReader(f, salvage=salvage) for f in files]
