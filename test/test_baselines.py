@@ -309,30 +309,24 @@ def test_holding_still_scores_the_dough_settling_by_itself(flip):
     assert plan.improvement == pytest.approx(max(0.0, (flip.d0 - dT) / flip.d0), rel=1e-5)
 
 
-@pytest.mark.parametrize("method,budget", [("grad_opt", 2)])
-def test_the_gradient_methods_run_on_the_flip_task(skills, method, budget, tmp_path):
+@pytest.mark.parametrize("method,budget", [("grad_opt", 1)])
+def test_the_gradient_methods_run_on_the_flip_task(skills, method, budget):
     """One real pass through the differentiable simulator: the best trajectory's recorded cost is what the
     forward simulator gives it (the two programs agree). It runs two lanes (goals 2 and 0) side by side, as
-    the evaluation runs its cells: each lane's cost is its own goal's; and as the evaluation carries on a
-    group cut off by the end of a sitting: stopped after its first iteration, carried on from its state file.
-    (ldm_guidance goes through the same DifferentiableProblem and run_lanes; its own steps, lanes and resume
-    are tested above on the toy problems, so it does not pay for a second pass here: ~2 min of the suite.)"""
+    the evaluation runs its cells: each lane's cost is its own goal's. (A pass of two lanes costs about 45 s
+    here; carrying on a group cut off part way, and ldm_guidance's own steps and lanes, go through the same
+    DifferentiableProblem and run_lanes and are tested above on the toy problems.)"""
     from dcubed_ros.optim.problem import DifferentiableProblem
 
     cfg_cls, cls, _ = BASELINES[method]
-    extra = {"reverse_steps": 2, "samples": 1} if method == "ldm_guidance" else {}
-    cfg = cfg_cls(budget=budget, **extra)
+    cfg = cfg_cls(budget=budget)
     samples = baseline_batch(cfg)
     goals = [2, 0]
     dprob = DifferentiableProblem("flip", 2, "quick", n_envs=samples, arch="cpu", lane_goals=goals)
     checks = [Problem("flip", g, "quick", n_envs=1, arch="cpu") for g in goals]
     try:
-        state, records = tmp_path / "group.pt", []
-        first = cls(dprob, cfg, skills=skills).run_lanes([0, 1], progress=records.append,
-                                                         should_stop=lambda: len(records) == len(goals), state_path=state)
-        assert all(r.cancelled for r in first) and dprob.evaluations == samples * len(goals)
-        results = cls(dprob, cfg, skills=skills).run_lanes([0, 1], state_path=state)
-        assert dprob.evaluations == budget * len(goals)  # the first iteration was not done again
+        results = cls(dprob, cfg, skills=skills).run_lanes([0, 1])
+        assert dprob.evaluations == budget * len(goals)
         for res, check in zip(results, checks):
             assert res.evaluations == budget
             assert res.actions.shape == (150, 16) and np.abs(res.actions).max() <= 1.0

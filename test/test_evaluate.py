@@ -9,37 +9,36 @@ from pathlib import Path
 from dcubed_ros.optim.evaluate import evaluate, group_state_path, load_results, table
 
 
-def test_runner_resumes_and_tables(tmp_path):
-    kw = dict(methods=["dcubed"], tasks=["flip"], goals=[4], seeds=[0, 1], budget=2, samples=2, out=tmp_path,
-              arch="cpu", log=lambda *a: None)
-    rows = evaluate(**kw)
-    assert len(rows) == 2 and {r["seed"] for r in rows} == {0, 1}
-    assert all(r["evaluations"] == 2 and 0 <= r["normalised_improvement"] <= 1 for r in rows)
+def test_runner_resumes_tables_and_draws_the_results_sheet_from_each_saved_plan(tmp_path):
+    """One real evaluation (three methods, each run in a process of its own): it resumes without repeating a
+    finished run and survives a line cut short; every run saves the plan it returned (plans/*.npy); the sheet
+    shows D-Cubed beside the best baseline on a goal and seed both ran (never the no-motion floor), and a saved
+    plan rolled out again scores what its row recorded. (One evaluation for all of it: each run costs a
+    process start and a simulator compile.)"""
+    import cv2
+
+    from dcubed_ros.optim.results_sheet import final_shapes, pick_runs, write_sheet
+
+    kw = dict(methods=["dcubed", "mppi", "hold_still"], tasks=["flip"], goals=[4], seeds=[0], budget=2, samples=2,
+              out=tmp_path, arch="cpu", log=lambda *a: None)
+    rows = evaluate(**kw, report=False)
+    assert len(rows) == 3 and {r["method"] for r in rows} == {"dcubed", "mppi", "hold_still"}
+    assert all(0 <= r["normalised_improvement"] <= 1 for r in rows)
+    assert {r["method"]: r["evaluations"] for r in rows} == {"dcubed": 2, "mppi": 2, "hold_still": 1}
     head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True,
                           cwd=Path(__file__).parent).stdout.strip()
     assert head and all(r["commit"].split("+")[0] == head for r in rows)  # which code made each row
     lines = (tmp_path / "results.jsonl").read_text().splitlines()
     # a crash left half a line behind: it is skipped and that run (only) is done again
-    (tmp_path / "results.jsonl").write_text(lines[0] + "\n" + lines[1][:20])
-    rows = evaluate(**kw)
-    assert len(rows) == 2 and len(load_results(tmp_path / "results.jsonl")) == 2
-    again = evaluate(**kw)  # nothing left to do
-    assert len(again) == 2 and len((tmp_path / "results.jsonl").read_text().splitlines()) == 3
+    (tmp_path / "results.jsonl").write_text("\n".join(lines[:2]) + "\n" + lines[2][:20])
+    rows = evaluate(**kw, report=False)
+    assert len(rows) == 3 and len(load_results(tmp_path / "results.jsonl")) == 3
+    again = evaluate(**kw, report=False)  # nothing left to do
+    assert len(again) == 3 and len((tmp_path / "results.jsonl").read_text().splitlines()) == 4
     md = (tmp_path / "table.md").read_text()
-    assert "| method | Flip |" in md and "| dcubed |" in md and "(n=2)" in md
+    assert "| method | Flip |" in md and "| dcubed |" in md and "(n=1)" in md
     assert "| dcubed | " in table([json.loads(lines[0])]).splitlines()[4]
 
-
-def test_the_results_sheet_draws_each_plan_from_its_saved_actions(tmp_path):
-    """Every run saves the plan it returned (plans/*.npy); the sheet shows D-Cubed beside the best baseline on a
-    goal and seed both ran (never the no-motion floor), and a saved plan rolled out again scores what its row
-    recorded."""
-    import cv2
-
-    from dcubed_ros.optim.results_sheet import final_shapes, pick_runs, write_sheet
-
-    rows = evaluate(methods=["dcubed", "mppi", "hold_still"], tasks=["flip"], goals=[4], seeds=[0], budget=2,
-                    samples=2, out=tmp_path, arch="cpu", log=lambda *a: None, report=False)
     plans = {r["method"]: np.load(tmp_path / r["plan_file"]) for r in rows}
     assert all(p.shape == (150, 16) for p in plans.values()) and not plans["hold_still"].any()
     pick = pick_runs(rows)["flip"]

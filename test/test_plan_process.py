@@ -18,8 +18,19 @@ from dcubed_ros.optim.planning import PlanRequest
 REQ = PlanRequest("flip", 2, "dcubed", "quick", seed=0, budget=2, arch="cpu", samples=2)
 
 
-def test_plan_in_a_child_returns_progress_files_and_the_same_plan_as_in_process(tmp_path):
+def test_a_child_that_dies_is_reported_and_the_next_plan_in_a_child_is_the_plan_in_process(tmp_path):
+    """A child that dies (as from a native crash of the simulator) is an error for the caller, not its end; the
+    next plan in a child returns progress, files and the same plan as in-process. (One test: every child costs
+    a process start and a simulator compile.)"""
     from dcubed_ros.optim.planning import make_plan
+
+    pids = []
+
+    def kill_it(rec):  # a native crash of the simulator, as seen from the parent
+        os.kill(pids[0], signal.SIGKILL)
+
+    with pytest.raises(PlanningCrashed, match="killed by SIGKILL without a result"):
+        plan_in_subprocess(REQ, progress=kill_it, on_start=pids.append)
 
     records, pids = [], []
     plan, files = plan_in_subprocess(REQ, tmp_path / "run", render=False, progress=records.append,
@@ -41,18 +52,6 @@ def test_a_cancelled_plan_still_comes_back():
 def test_an_error_in_the_child_is_raised_with_its_type():
     with pytest.raises(ValueError, match="unknown method 'nope'"):
         plan_in_subprocess(PlanRequest("flip", 2, "nope", "quick", arch="cpu"))
-
-
-def test_a_child_that_dies_is_reported_and_the_caller_goes_on():
-    pids = []
-
-    def kill_it(rec):  # a native crash of the simulator, as seen from the parent
-        os.kill(pids[0], signal.SIGKILL)
-
-    with pytest.raises(PlanningCrashed, match="killed by SIGKILL without a result"):
-        plan_in_subprocess(REQ, progress=kill_it, on_start=pids.append)
-    plan, _ = plan_in_subprocess(REQ)  # the next plan runs as usual
-    assert plan.evaluations == 2
 
 
 SAVER = """
