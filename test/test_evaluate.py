@@ -194,6 +194,33 @@ def test_report_checks_the_papers_claim_per_task():
     assert "No task has both D-Cubed and baseline rows" in alone and "holds" not in alone
 
 
+def test_d_cubed_is_called_ahead_of_a_baseline_only_where_the_paired_ci_is_above_zero():
+    """Per task and gradient-free baseline, on the (goal, seed) runs both have: ahead only where every
+    resampled mean difference is above 0; a difference inside the runs' spread is "not separable"."""
+    rows = []
+    for g in range(3):
+        for s in range(2):
+            rows += [_row("dcubed", "folding", s, 0.6 + 0.01 * g, goal=g), _row("mppi", "folding", s, 0.3, goal=g),
+                     _row("skill_mppi", "folding", s, 0.4, goal=g), _row("diffusion_es", "folding", s, 0.5, goal=g)]
+            noisy = 0.5 + (0.3 if (g + s) % 2 else -0.3)  # D-Cubed's flip runs straddle the baseline's
+            rows += [_row("dcubed", "flip", s, noisy, goal=g), _row("mppi", "flip", s, 0.5, goal=g),
+                     _row("skill_mppi", "flip", s, 0.7, goal=g), _row("diffusion_es", "flip", s, 0.1, goal=g)]
+    rows += [_row("mppi", "flip", 5, 0.0, goal=4)]  # no D-Cubed run on that goal and seed: not paired
+    rows += [_row("grad_opt", "flip", 0, 1.0)]  # a gradient baseline: not in this comparison
+    md = report.paired_markdown(rows, reps=500)
+    line = {(ln.split(" | ")[0][2:], ln.split(" | ")[1]): ln for ln in md.splitlines() if ln.startswith("| F")}
+    assert set(line) == {(t, m) for t in ("Folding", "Flip") for m in ("mppi", "skill_mppi", "diffusion_es")}
+    assert all(line[("Folding", m)].endswith("| ahead |") for m in ("mppi", "skill_mppi", "diffusion_es"))
+    assert "| 6 | 0.610 | 0.300 | +0.310 [" in line[("Folding", "mppi")]  # the goals' spread: 0.300 .. 0.320
+    lo, hi = (float(v) for v in line[("Folding", "mppi")].split("[")[1].split("]")[0].split(","))
+    assert 0.300 <= lo < 0.310 < hi <= 0.320
+    assert line[("Flip", "mppi")].endswith("| not separable |") and "| 6 |" in line[("Flip", "mppi")]
+    assert line[("Flip", "skill_mppi")].endswith("| not separable |")
+    assert line[("Flip", "diffusion_es")].endswith("| ahead |")
+    assert "ahead of all three gradient-free baselines (every CI above 0) on 1 of 2 tasks (folding)" in md
+    assert "No task has" in report.paired_markdown([r for r in rows if r["method"] != "dcubed"])
+
+
 def test_iqm_is_rliables_and_by_hand():
     from rliable import metrics
 

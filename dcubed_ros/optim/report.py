@@ -8,6 +8,8 @@ What it writes into the output folder, one file per idea:
   stratified-bootstrap confidence intervals (rliable). With a handful of runs per task a mean +- std table
   hides how little the runs support; the IQM ignores the outlying quarter at each end and the CI says how far
   the aggregate could move under other seeds.
+- `report.md` also compares D-Cubed with each gradient-free baseline task by task on the runs both have (the
+  same goal and seed): the mean paired difference, its bootstrap CI, and "ahead" only where the CI is above 0.
 - `ablation_samples.png`: D-Cubed's improvement against the number of candidates per reverse step.
 - `ablation_skills.png`: D-Cubed (latent skills) against `dcubed_raw` (diffusion over raw actions).
 - `ablation_grad.png`: D-Cubed against `dcubed_grad` (with extra gradient guidance).
@@ -33,6 +35,7 @@ METHOD_ORDER = ("dcubed", "dcubed_raw", "dcubed_grad", "dcubed_strided", "diffus
                 "mppi", "grad_opt", "hold_still")
 DIFFUSION_METHODS = ("dcubed", "dcubed_raw", "dcubed_grad", "dcubed_strided", "diffusion_es", "ldm_guidance")
 BASELINES = ("mppi", "skill_mppi", "diffusion_es", "ldm_guidance", "grad_opt")  # the paper's table, less PPO
+GRADIENT_FREE = ("mppi", "skill_mppi", "diffusion_es")  # the baselines that, like D-Cubed, only roll out
 SETTING_FIELDS = ("profile", "budget", "samples")
 
 
@@ -383,6 +386,57 @@ def claim_markdown(rows) -> str:
     return "\n".join(lines)
 
 
+def paired_difference(a, b, reps: int = 5000, seed: int = 0) -> tuple[float, float, float]:
+    """Mean of a - b over paired runs (the same goal and seed) and its 95% percentile bootstrap CI, the pairs
+    resampled with replacement."""
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    idx = np.random.default_rng(seed).integers(0, len(d), size=(reps, len(d)))
+    means = d[idx].mean(axis=1)
+    return float(d.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def paired_markdown(rows, reps: int = 5000) -> str:
+    """Per task, D-Cubed against each gradient-free baseline on the runs both have (same goal and seed): the
+    mean difference with its bootstrap CI, and a verdict that says plainly where D-Cubed is not ahead: "ahead"
+    only where the whole CI is above 0, "behind" where it is below, else "not separable"."""
+    lines = ["## D-Cubed against each gradient-free baseline, task by task (paired runs)", ""]
+    main = [r for r in rows if r["samples"] in (0, None)]
+    settings = sorted({(r["profile"], r["budget"]) for r in main if r["method"] == "dcubed"})
+    for profile, budget in settings:
+        here = [r for r in main if (r["profile"], r["budget"]) == (profile, budget)]
+        score = {(r["method"], r["task"], r["goal"], r["seed"]): float(r["normalised_improvement"]) for r in here}
+        table, ahead, tasks = [], [], 0
+        for task in _tasks(here):
+            verdicts = {}
+            for m in GRADIENT_FREE:
+                runs = sorted((g, s) for (mm, t, g, s) in score if mm == m and t == task
+                              and ("dcubed", task, g, s) in score)
+                if not runs:
+                    continue
+                d = [score[("dcubed", task, g, s)] for g, s in runs]
+                b = [score[(m, task, g, s)] for g, s in runs]
+                mean, lo, hi = paired_difference(d, b, reps)
+                verdicts[m] = "ahead" if lo > 0 else "behind" if hi < 0 else "not separable"
+                table.append(f"| {task.capitalize()} | {m} | {len(runs)} | {np.mean(d):.3f} | {np.mean(b):.3f} | "
+                             f"{mean:+.3f} [{lo:+.3f}, {hi:+.3f}] | {verdicts[m]} |")
+            if verdicts:
+                tasks += 1
+                if len(verdicts) == len(GRADIENT_FREE) and all(v == "ahead" for v in verdicts.values()):
+                    ahead.append(task)
+        if not table:
+            continue
+        lines += [f"{profile} profile, budget {budget}:", "",
+                  "| task | baseline | paired runs | D-Cubed | baseline | D-Cubed - baseline [95% CI] | verdict |",
+                  "|---|---|---|---|---|---|---|", *table, "",
+                  f"D-Cubed is ahead of all three gradient-free baselines (every CI above 0) on {len(ahead)} of "
+                  f"{tasks} tasks" + (f" ({', '.join(ahead)})" if ahead else "") + ". The CI is a percentile "
+                  f"bootstrap of the mean paired difference ({reps} resamples of the runs); with a handful of pairs it is "
+                  "wide, so \"not separable\" is the honest reading of a small mean difference.", ""]
+    if len(lines) == 2:
+        lines += ["No task has D-Cubed and gradient-free baseline rows on the same goals and seeds yet.", ""]
+    return "\n".join(lines)
+
+
 def write_report(rows, out="docs/eval", reps: int = 5000, log=print) -> list[Path]:
     """Draw every figure the rows support into `out` and write report.md (IQM section + figure list);
     returns the paths written."""
@@ -397,7 +451,7 @@ def write_report(rows, out="docs/eval", reps: int = 5000, log=print) -> list[Pat
         estimates = iqm_estimates(rows, reps=reps)
         plot_iqm(estimates, out / "iqm.png")
         written.append(out / "iqm.png")
-        md += [claim_markdown(rows), iqm_markdown(estimates, reps), "![IQM](iqm.png)", "",
+        md += [claim_markdown(rows), paired_markdown(rows, reps), iqm_markdown(estimates, reps), "![IQM](iqm.png)", "",
                "## Ablations and curves", ""]
         figures = [
             ("ablation_samples.png", "number of samples", "dcubed rows at two or more sample counts in one task",
