@@ -217,7 +217,10 @@ def test_d_cubed_is_called_ahead_of_a_baseline_only_where_the_paired_ci_is_above
     assert line[("Flip", "mppi")].endswith("| not separable |") and "| 6 |" in line[("Flip", "mppi")]
     assert line[("Flip", "skill_mppi")].endswith("| not separable |")
     assert line[("Flip", "diffusion_es")].endswith("| ahead |")
-    assert "ahead of all three gradient-free baselines (every CI above 0) on 1 of 2 tasks (folding)" in md
+    assert "ahead of all three gradient-free baselines (every CI above 0, on at least 6 paired runs) on 1 of 2 " \
+           "tasks (folding)" in md
+    few = report.paired_markdown([r for r in rows if r["task"] == "folding" and r["goal"] < 2], reps=500)
+    assert "| Folding | mppi | 4 |" in few and "| ahead (n < 6: no claim) |" in few and "on 0 of 1 tasks." in few
     assert "No task has" in report.paired_markdown([r for r in rows if r["method"] != "dcubed"])
 
 

@@ -36,6 +36,7 @@ METHOD_ORDER = ("dcubed", "dcubed_raw", "dcubed_grad", "dcubed_strided", "diffus
 DIFFUSION_METHODS = ("dcubed", "dcubed_raw", "dcubed_grad", "dcubed_strided", "diffusion_es", "ldm_guidance")
 BASELINES = ("mppi", "skill_mppi", "diffusion_es", "ldm_guidance", "grad_opt")  # the paper's table, less PPO
 GRADIENT_FREE = ("mppi", "skill_mppi", "diffusion_es")  # the baselines that, like D-Cubed, only roll out
+MIN_CLAIM_RUNS = 6  # paired runs (goals x seeds) a per-task verdict needs before it counts as a claim
 SETTING_FIELDS = ("profile", "budget", "samples")
 
 
@@ -417,6 +418,8 @@ def paired_markdown(rows, reps: int = 5000) -> str:
                 b = [score[(m, task, g, s)] for g, s in runs]
                 mean, lo, hi = paired_difference(d, b, reps)
                 verdicts[m] = "ahead" if lo > 0 else "behind" if hi < 0 else "not separable"
+                if len(runs) < MIN_CLAIM_RUNS:
+                    verdicts[m] += f" (n < {MIN_CLAIM_RUNS}: no claim)"
                 table.append(f"| {task.capitalize()} | {m} | {len(runs)} | {np.mean(d):.3f} | {np.mean(b):.3f} | "
                              f"{mean:+.3f} [{lo:+.3f}, {hi:+.3f}] | {verdicts[m]} |")
             if verdicts:
@@ -428,8 +431,8 @@ def paired_markdown(rows, reps: int = 5000) -> str:
         lines += [f"{profile} profile, budget {budget}:", "",
                   "| task | baseline | paired runs | D-Cubed | baseline | D-Cubed - baseline [95% CI] | verdict |",
                   "|---|---|---|---|---|---|---|", *table, "",
-                  f"D-Cubed is ahead of all three gradient-free baselines (every CI above 0) on {len(ahead)} of "
-                  f"{tasks} tasks" + (f" ({', '.join(ahead)})" if ahead else "") + ". The CI is a percentile "
+                  f"D-Cubed is ahead of all three gradient-free baselines (every CI above 0, on at least "
+                  f"{MIN_CLAIM_RUNS} paired runs) on {len(ahead)} of {tasks} tasks" + (f" ({', '.join(ahead)})" if ahead else "") + ". The CI is a percentile "
                   f"bootstrap of the mean paired difference ({reps} resamples of the runs); with a handful of pairs it is "
                   "wide, so \"not separable\" is the honest reading of a small mean difference.", ""]
     if len(lines) == 2:
