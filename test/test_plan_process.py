@@ -24,13 +24,13 @@ def test_a_child_that_dies_is_reported_and_the_next_plan_in_a_child_is_the_plan_
     a process start and a simulator compile.)"""
     from dcubed_ros.optim.planning import make_plan
 
-    pids = []
+    crashed = []
 
     def kill_it(rec):  # a native crash of the simulator, as seen from the parent
-        os.kill(pids[0], signal.SIGKILL)
+        os.kill(crashed[0], signal.SIGKILL)
 
     with pytest.raises(PlanningCrashed, match="killed by SIGKILL without a result"):
-        plan_in_subprocess(REQ, progress=kill_it, on_start=pids.append)
+        plan_in_subprocess(REQ, progress=kill_it, on_start=crashed.append)
 
     records, pids = [], []
     plan, files = plan_in_subprocess(REQ, tmp_path / "run", render=False, progress=records.append,

@@ -346,18 +346,25 @@ def plot_steps(rows, path) -> bool:
     return True
 
 
+def dcubed_settings(rows) -> list[tuple[str, int, list[dict]]]:
+    """(profile, budget, the rows at that setting) for every setting where D-Cubed ran at its default samples;
+    rows of sample-count ablations are left out, so they are never compared as D-Cubed's own."""
+    main = [r for r in rows if r["samples"] in (0, None)]
+    settings = sorted({(r["profile"], r["budget"]) for r in main if r["method"] == "dcubed"})
+    return [(profile, budget, [r for r in main if (r["profile"], r["budget"]) == (profile, budget)])
+            for profile, budget in settings]
+
+
 def claim_markdown(rows) -> str:
     """The paper's claim, checked on the rows: per task, D-Cubed's mean normalised improvement against each
     baseline's, at every (profile, budget) where D-Cubed ran at its default samples. Baselines without rows
     for a task are named, so a "yes" over a partial table is not read as more than it is."""
     lines = ["## The paper's claim: D-Cubed's mean improvement beats every baseline's on every task", "",
              "No motion: hold_still's mean, the dough settling by itself (the floor), where it was run.", ""]
-    main = [r for r in rows if r["samples"] in (0, None)]
-    settings = sorted({(r["profile"], r["budget"]) for r in main if r["method"] == "dcubed"})
+    settings = dcubed_settings(rows)
     if not settings:
         return "\n".join(lines + ["No dcubed rows at the default samples yet.", ""])
-    for profile, budget in settings:
-        here = [r for r in main if (r["profile"], r["budget"]) == (profile, budget)]
+    for profile, budget, here in settings:
         lines += [f"{profile} profile, budget {budget} (mean over goals x seeds, n runs):", "",
                   "| task | D-Cubed | best baseline | D-Cubed beats every baseline run | baselines not run | no motion |",
                   "|---|---|---|---|---|---|"]
@@ -401,10 +408,7 @@ def paired_markdown(rows, reps: int = 5000) -> str:
     mean difference with its bootstrap CI, and a verdict that says plainly where D-Cubed is not ahead: "ahead"
     only where the whole CI is above 0, "behind" where it is below, else "not separable"."""
     lines = ["## D-Cubed against each gradient-free baseline, task by task (paired runs)", ""]
-    main = [r for r in rows if r["samples"] in (0, None)]
-    settings = sorted({(r["profile"], r["budget"]) for r in main if r["method"] == "dcubed"})
-    for profile, budget in settings:
-        here = [r for r in main if (r["profile"], r["budget"]) == (profile, budget)]
+    for profile, budget, here in dcubed_settings(rows):
         score = {(r["method"], r["task"], r["goal"], r["seed"]): float(r["normalised_improvement"]) for r in here}
         table, ahead, tasks = [], [], 0
         for task in _tasks(here):
@@ -432,9 +436,11 @@ def paired_markdown(rows, reps: int = 5000) -> str:
                   "| task | baseline | paired runs | D-Cubed | baseline | D-Cubed - baseline [95% CI] | verdict |",
                   "|---|---|---|---|---|---|---|", *table, "",
                   f"D-Cubed is ahead of all three gradient-free baselines (every CI above 0, on at least "
-                  f"{MIN_CLAIM_RUNS} paired runs) on {len(ahead)} of {tasks} tasks" + (f" ({', '.join(ahead)})" if ahead else "") + ". The CI is a percentile "
-                  f"bootstrap of the mean paired difference ({reps} resamples of the runs); with a handful of pairs it is "
-                  "wide, so \"not separable\" is the honest reading of a small mean difference.", ""]
+                  f"{MIN_CLAIM_RUNS} paired runs) on {len(ahead)} of {tasks} tasks"
+                  + (f" ({', '.join(ahead)})" if ahead else "")
+                  + f". The CI is a percentile bootstrap of the mean paired difference ({reps} resamples of the "
+                  "runs); with a handful of pairs it is wide, so \"not separable\" is the honest reading of a small "
+                  "mean difference.", ""]
     if len(lines) == 2:
         lines += ["No task has D-Cubed and gradient-free baseline rows on the same goals and seeds yet.", ""]
     return "\n".join(lines)
@@ -454,7 +460,8 @@ def write_report(rows, out="docs/eval", reps: int = 5000, log=print) -> list[Pat
         estimates = iqm_estimates(rows, reps=reps)
         plot_iqm(estimates, out / "iqm.png")
         written.append(out / "iqm.png")
-        md += [claim_markdown(rows), paired_markdown(rows, reps), iqm_markdown(estimates, reps), "![IQM](iqm.png)", "",
+        md += [claim_markdown(rows), paired_markdown(rows, reps), iqm_markdown(estimates, reps),
+               "![IQM](iqm.png)", "",
                "## Ablations and curves", ""]
         figures = [
             ("ablation_samples.png", "number of samples", "dcubed rows at two or more sample counts in one task",
