@@ -6,7 +6,9 @@ normalised improvement of each variant is an A/B (rollouts are the unit of the b
 
 Variants: strided (the old sampler: K jumps between K of the 200 steps), full (all 200 steps, evaluations
 spread from step 199, the paper's start), samplesN (all 200 steps, the first evaluation of B clean samples,
-the best re-noised to step N). Each prints one JSON line per run (and appends it to --out).
+the best re-noised to step N); a variant may add `-bM` (B = M for it) and `-fill` (the rollouts K whole
+evaluations leave over go to the first batch), e.g. samples100-b7-fill. Each prints one JSON line per run
+(and appends it to --out).
 """
 from __future__ import annotations
 
@@ -22,14 +24,26 @@ from dcubed_ros.optim.problem import Problem
 from dcubed_ros.skills.pretrained import load_skills
 
 
-def variant(name: str) -> dict:
-    if name == "strided":
-        return {"schedule": "strided"}
-    if name == "full":
-        return {}
-    if name.startswith("samples"):
-        return {"start": "samples", "restart_step": int(name[len("samples"):] or 100)}
-    raise ValueError(f"unknown variant {name!r} (strided, full or samplesN)")
+def variant(name: str, samples: int) -> dict:
+    """DCubedConfig settings of a variant name (see the module doc)."""
+    base, *extras = name.split("-")
+    if base == "strided":
+        out = {"schedule": "strided"}
+    elif base == "full":
+        out = {}
+    elif base.startswith("samples"):
+        out = {"start": "samples", "restart_step": int(base[len("samples"):] or 100)}
+    else:
+        raise ValueError(f"unknown variant {name!r} (strided, full or samplesN, then -bM, -fill)")
+    out["samples"] = samples
+    for extra in extras:
+        if extra == "fill":
+            out["fill_budget"] = True
+        elif extra.startswith("b") and extra[1:].isdigit():
+            out["samples"] = int(extra[1:])
+        else:
+            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM or fill)")
+    return out
 
 
 def main():
@@ -44,20 +58,22 @@ def main():
     args = ap.parse_args()
     torch.set_num_threads(1)
     skills = load_skills("quick", args.checkpoints)
+    configs = {name: DCubedConfig(**variant(name, args.samples)).fit_budget(args.budget)
+               for name in args.variants.split(",")}
+    n_envs = max(max(c.samples + 1, c.first_batch()) for c in configs.values())  # B and a mean in one batch
     for cell in args.cells.split(","):
         task, goal = cell.split(":")
-        prob = Problem(task, int(goal), "quick", n_envs=args.samples, arch="cpu")
-        mean_prob = Problem(task, int(goal), "quick", n_envs=1, arch="cpu")
+        prob = Problem(task, int(goal), "quick", n_envs=n_envs, arch="cpu")  # smaller batches step fewer envs
         for seed in [int(s) for s in args.seeds.split(",")]:
-            for name in args.variants.split(","):
-                cfg = DCubedConfig(samples=args.samples, seed=seed, **variant(name))
-                cfg.eval_steps = cfg.steps_for_budget(args.budget)
+            for name, cfg in configs.items():
+                cfg.seed = seed
                 start = time.perf_counter()
-                res = DCubed(skills, prob, mean_prob, cfg).run()
-                final = mean_prob.rollout(res.actions[None])[0]
-                row = {"task": task, "goal": int(goal), "seed": seed, "variant": name, "B": args.samples,
+                res = DCubed(skills, prob, None, cfg).run()
+                final = prob.rollout(res.actions[None])[0]
+                row = {"task": task, "goal": int(goal), "seed": seed, "variant": name, "B": cfg.samples,
+                       "first_batch": cfg.first_batch() if cfg.start == "samples" else cfg.samples,
                        "K": cfg.eval_steps, "budget": args.budget, "rollouts": res.evaluations,
-                       "improvement": float(mean_prob.improvement(final)), "in_loop_cost": res.cost,
+                       "improvement": float(prob.improvement(final)), "in_loop_cost": res.cost,
                        "first_batch_best": res.history[0].batch_best, "wall_s": time.perf_counter() - start,
                        "checkpoints": args.checkpoints or "shipped"}
                 print(json.dumps(row), flush=True)
@@ -65,7 +81,6 @@ def main():
                     with open(args.out, "a") as f:
                         f.write(json.dumps(row) + "\n")
         prob.close()
-        mean_prob.close()
 
 
 if __name__ == "__main__":

@@ -36,6 +36,8 @@ quick:
       eval_steps: 10           # K of the LDM's 200 reverse steps roll out and select: 10 x 8 + 8 means = 88 rollouts
       start: samples           # first B clean LDM samples, the best re-noised to restart_step (a deviation, measured:
       restart_step: 100        #   docs/eval/README.md); `start: noise` is the paper's (10 x 9 - 1 = 89 rollouts)
+      fill_budget: true        # what K whole evaluations leave of a --budget goes to the first batch (30: 13 + 8 + 1
+                               #   + 8 where it spent 25), so D-Cubed spends the rollouts the baselines spend
     # baselines get D-Cubed's budget (rollouts); each spends it in whole batches of `samples`
     mppi:
       samples: 30              # the paper's MPPI: 30 samples, a 15-step window receding over the 150 steps
@@ -61,6 +63,7 @@ quick:
       eval_steps: 10
       start: samples
       restart_step: 100
+      fill_budget: true
     dcubed_strided:            # ablation: the old sampler, K Gaussian jumps between K of the 200 steps
       samples: 8
       eval_steps: 10
@@ -70,6 +73,7 @@ quick:
       eval_steps: 10
       start: samples
       restart_step: 100
+      fill_budget: true
       guidance_scale: 1.0e-4
       guide_fraction: 0.5
     ldm_guidance:              # the skill LDM with classifier guidance through the differentiable simulator

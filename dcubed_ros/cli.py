@@ -252,13 +252,13 @@ def cmd_eval(args) -> int:
     bootstrap CI, iqm.png, the ablation plots the rows allow, improvement_steps.png) in --out. Runs go to local
     processes (--workers) or to a Ray cluster (--ray). --report-only redraws table and report from the
     results already in --out without running anything; --sheet draws the results sheet (sheet.png)."""
-    from .optim.evaluate import PAPER_TASK_ORDER, evaluate, load_results, rows_on_shipped_goals, table
+    from .optim.evaluate import PAPER_TASK_ORDER, evaluate, load_results, current_rows, table
 
     out = Path(args.out)
     if args.sheet:
         from .optim.results_sheet import write_sheet
 
-        rows, _ = rows_on_shipped_goals(load_results(out / "results.jsonl"))
+        rows, _ = current_rows(load_results(out / "results.jsonl"))
         path = write_sheet(rows, out, args.budget or None)
         if path is None:
             print(f"dcubed eval --sheet: no task in {out / 'results.jsonl'} has a D-Cubed run and a baseline run of "
@@ -270,12 +270,12 @@ def cmd_eval(args) -> int:
     if args.report_only:
         from .optim.report import write_report
 
-        rows, older = rows_on_shipped_goals(load_results(out / "results.jsonl"))
+        rows, older = current_rows(load_results(out / "results.jsonl"))
         if older:
-            print(f"{older} rows of {out / 'results.jsonl'} were measured on goal files other than the shipped "
-                  f"ones: left out of the table and the report")
+            print(f"{older} rows of {out / 'results.jsonl'} were measured on goal files or method settings other "
+                  f"than the shipped ones: left out of the table and the report")
         if not rows:
-            print(f"dcubed eval --report-only: no results on the shipped goals in {out / 'results.jsonl'}",
+            print(f"dcubed eval --report-only: no results on the shipped goals and settings in {out / 'results.jsonl'}",
                   file=sys.stderr)
             return 1
         (out / "table.md").write_text(table(rows))

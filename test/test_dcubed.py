@@ -159,16 +159,70 @@ def test_the_first_evaluation_can_be_clean_samples():
     cfg = DCubedConfig(samples=3, eval_steps=3, seed=4, clip_x0=None, start="samples", restart_step=60)
     toy, mean_toy = CountingToy(3), CountingToy(1)
     res = DCubed(skills, toy, mean_toy, cfg).run()
-    z = skills.sample(3, torch.Generator().manual_seed(4))
-    np.testing.assert_allclose(toy.seen[0], skills.decode(z).numpy(), atol=1e-5)
+    np.testing.assert_allclose(toy.seen[0], plain_first(skills), atol=1e-5)
     assert [r.diffusion_step for r in res.history] == [0, 60, 0]
     assert res.evaluations == cfg.budget() == 3 * 3 + 1 == sum(len(a) for a in toy.seen + mean_toy.seen)
     assert res.cost <= min(np.abs(a).mean() for a in toy.seen[0])  # never worse than the best first sample
     two_cfg = DCubedConfig(samples=3, eval_steps=2, seed=4, start="samples")
     two = DCubed(skills, CountingToy(3), CountingToy(1), two_cfg).run()
     assert [r.diffusion_step for r in two.history] == [0, 0] and two.evaluations == 6  # re-noised, carried to 0
+    # fill_budget: what K whole evaluations leave of a budget goes to the first batch, and all of it is spent
+    filled = DCubedConfig(samples=3, seed=4, start="samples", fill_budget=True).fit_budget(12)
+    assert (filled.eval_steps, filled.first_batch(), filled.budget()) == (3, 5, 12)
+    toy = CountingToy(5)
+    res = DCubed(skills, toy, None, filled).run()
+    assert [len(a) for a in toy.seen] == [5, 3, 4] and res.evaluations == 12  # first, B, B at step 0 + the mean
+    with pytest.raises(ValueError, match="simulates 3 candidates, D-Cubed samples 5"):
+        DCubed(skills, CountingToy(3), None, filled)
+    # the extra first samples come on top of B's own: where none of them is best, the run is B's
+    plain = DCubed(skills, CountingToy(3), None, DCubedConfig(samples=3, eval_steps=3, seed=4, start="samples")).run()
+    losing = LosingExtras(5, 3)
+    again = DCubed(skills, losing, None, filled).run()
+    np.testing.assert_allclose(losing.seen[0][:3], plain_first(skills), atol=1e-5)
+    np.testing.assert_allclose(again.actions, plain.actions, atol=1e-4)
+    assert again.evaluations == 12 and plain.evaluations == 10
     with pytest.raises(ValueError, match="start"):
         DCubedConfig(start="later")
+
+
+class LosingExtras(CountingToy):
+    """CountingToy whose first batch's candidates beyond the first `keep` cost more than any other."""
+
+    def __init__(self, n_envs, keep):
+        super().__init__(n_envs)
+        self.keep = keep
+
+    def evaluate(self, actions):
+        costs = super().evaluate(actions)
+        if len(self.seen) == 1:
+            costs[self.keep:] += 10.0
+        return costs
+
+
+def plain_first(skills):
+    """The first batch of seed 4, B = 3: three clean samples of the LDM."""
+    return skills.decode(skills.sample(3, torch.Generator().manual_seed(4))).numpy()
+
+
+def test_the_mean_rolls_out_with_the_next_batch_and_changes_nothing():
+    """Where the problem has room for B + 1, each predicted mean is rolled out with the next step's candidates
+    instead of alone: the same trajectory, cost, rollouts and per-step record as a run with a mean problem of
+    its own; a run cancelled with a mean still waiting rolls it out before it returns."""
+    skills = load_skills("quick")
+    cfg = DCubedConfig(samples=3, eval_steps=4, seed=6)
+    alone = DCubed(skills, CountingToy(3), CountingToy(1), cfg).run()
+    toy = CountingToy(4)
+    batched = DCubed(skills, toy, None, cfg).run()
+    assert [len(a) for a in toy.seen] == [3, 4, 4, 4]
+    np.testing.assert_allclose(batched.actions, alone.actions, atol=1e-6)
+    assert batched.evaluations == alone.evaluations == cfg.budget() == 15
+    assert batched.cost == pytest.approx(alone.cost, rel=1e-6)
+    np.testing.assert_allclose([r.current_cost for r in batched.history], [r.current_cost for r in alone.history],
+                               rtol=1e-6)  # nan at step 0 in both
+    toy = CountingToy(4)
+    stopped = DCubed(skills, toy, None, cfg).run(should_stop=lambda: True)
+    assert [len(a) for a in toy.seen] == [3, 1] and stopped.evaluations == 4 and stopped.cancelled
+    assert np.isfinite(stopped.history[-1].current_cost)
 
 
 def test_the_strided_sampler_stays_for_the_ablation():

@@ -53,22 +53,30 @@ def test_runner_resumes_tables_and_draws_the_results_sheet_from_each_saved_plan(
     assert write_sheet([r for r in rows if r["method"] != "mppi"], tmp_path / "none") is None
 
 
-def test_rows_measured_on_other_goal_files_are_run_again_and_left_out_of_the_table():
-    """Regenerated goals (another simulator) make the old rows another measurement: evaluate() runs those cells
-    again (their keys differ) and the table and the report use only rows on the goal files shipped now."""
-    from dcubed_ros.optim.evaluate import key_of, rows_on_shipped_goals
+def test_rows_measured_on_other_goal_files_or_settings_are_run_again_and_left_out_of_the_table():
+    """Regenerated goals (another simulator) or changed method settings make the old rows another measurement:
+    evaluate() runs those cells again (their keys differ) and the table and the report use only rows on the
+    goal files and settings of now. A row from before settings were recorded counts as of today's."""
+    from dcubed_ros.optim.evaluate import current_digests, current_rows, key_of
+    from dcubed_ros.optim.planning import settings_digest
     from dcubed_ros.sim.goals import version
 
     now = version("flip")
     before_versions = _row("dcubed", "flip", 0, 0.9)
     del before_versions["goals"]  # a row from before rows recorded their goal file
     other_goals = {**_row("dcubed", "flip", 1, 0.8), "goals": "0123456789ab"}
+    other_settings = {**_row("dcubed", "flip", 2, 0.7), "settings": "0123456789"}
     current = _row("dcubed", "flip", 0, 0.2)
-    kept, left_out = rows_on_shipped_goals([before_versions, other_goals, current])
-    assert kept == [current] and left_out == 2
+    digest = settings_digest("dcubed", "quick")
+    recorded = {**_row("mppi", "flip", 0, 0.3), "settings": settings_digest("mppi", "quick")}
+    kept, left_out = current_rows([before_versions, other_goals, other_settings, current, recorded])
+    assert kept == [current, recorded] and left_out == 3
+    digests = current_digests()
     assert key_of(current).goals == now and key_of(before_versions) != key_of(current)
+    assert key_of(current, digests).settings == digest != key_of(other_settings, digests).settings
+    assert settings_digest("dcubed", "quick") != settings_digest("dcubed_strided", "quick")  # the settings differ
     md = table(kept)
-    assert "0.200" in md and "0.900" not in md and "0.800" not in md
+    assert "0.200" in md and "0.900" not in md and "0.800" not in md and "0.700" not in md
 
 
 def test_wrap_is_also_tabled_relative_to_holding_still():
@@ -296,7 +304,10 @@ def test_ray_fan_out_records_and_resumes(tmp_path):
     assert not ray.is_initialized()  # the instance evaluate() started is shut down again
     from dcubed_ros.sim.goals import version
 
-    keys = {RunKey(m, "flip", g, 0, 3, 0, "quick", version("flip")) for m in ("dcubed", "mppi") for g in (0, 1)}
+    from dcubed_ros.optim.planning import settings_digest
+
+    keys = {RunKey(m, "flip", g, 0, 3, 0, "quick", version("flip"), settings_digest(m, "quick"))
+            for m in ("dcubed", "mppi") for g in (0, 1)}
     assert {RunKey(*(r[f] for f in RunKey.__dataclass_fields__)) for r in rows} == keys
     assert all(r["pid"] != os.getpid() and r["arch"] == "cpu" for r in rows)  # ran in Ray workers
     for r in rows:

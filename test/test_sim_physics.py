@@ -172,6 +172,23 @@ def test_saved_state_branches_exactly(fresh):
     np.testing.assert_array_equal(x[0], x[1])
 
 
+def test_fewer_candidates_than_environments_step_only_those(fresh):
+    """A planner scores its predicted mean and its chosen plan in its batch simulator's first environment: the
+    same motion as in a full batch, the other environments left where they were."""
+    sim = fresh
+    a = press_actions(sim, 4, 2, 2)
+    a[1, :, 1] = 1.0  # env 1 also bends the index finger: a different motion
+    state = sim.get_state()
+    both = sim.rollout(a)
+    sim.set_state(state)
+    one = sim.rollout(a[:1])
+    assert one.shape == (1, sim.N, 3) and np.abs(one[0] - state["x"][0]).max() > 1e-3  # the slab was pressed
+    np.testing.assert_allclose(one[0], both[0], atol=1e-6)
+    np.testing.assert_array_equal(sim.particles()[1], state["x"][1])  # env 1 was not stepped
+    sim.set_state(state)
+    np.testing.assert_allclose(sim.rollout(a), both, atol=1e-6)  # and the whole batch steps again
+
+
 def test_actions_are_clipped_and_bad_actions_refused_before_any_kernel(fresh):
     sim = fresh
     a = press_actions(sim, 3, 0, 0)[:1]
@@ -186,7 +203,7 @@ def test_actions_are_clipped_and_bad_actions_refused_before_any_kernel(fresh):
     bad[1, 1, 3] = np.inf
     with pytest.raises(ValueError, match="non-finite"):
         sim.step(bad[:, 1])
-    with pytest.raises(ValueError, match=r"\(B=2, T, 22\)"):
+    with pytest.raises(ValueError, match=r"\(n <= B=2, T, 22\)"):
         sim.rollout(np.zeros((2, 2, 16)))
     with pytest.raises(ValueError, match="B=2"):
         sim.rollout(np.zeros((3, 2, 22)))

@@ -27,6 +27,9 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   selection); the best is re-noised to `restart_step` and the K - 1 other evaluations spread from there to 0.
   At high noise a selection carries almost nothing over (the posterior's weight on z_best at i = 199 is
   2e-4), so the paper's first evaluations, of nearly pure noise, buy little at a CPU's budget.
+* `fill_budget` (with start: samples) -- the rollouts a budget leaves over after K whole evaluations of B
+  (at 30 with B = 8: K = 3 spends 25) go to the first batch (13 clean samples), so D-Cubed spends the
+  budget the baselines spend.
 
 `schedule: strided` keeps the old sampler for the ablation: K Gaussian jumps between K of the N steps (DDPM
 respacing), which at small K collapses the LDM's samples towards the mean (latent RMS 0.27 at K = 3 against
@@ -53,6 +56,8 @@ class DCubedConfig:
     schedule: str = "full"  # full: all N steps, K evaluated; strided: K jumps (the old sampler, for the ablation)
     start: str = "noise"  # noise: evaluations spread from N-1 to 0 (the paper); samples: see the module doc
     restart_step: int = 100  # start: samples -- the diffusion step the best first sample is re-noised to
+    first_samples: int = 0  # start: samples -- candidates of the first evaluation; 0 = B
+    fill_budget: bool = False  # fit_budget gives the first evaluation what K evaluations of B leave over
     clip_x0: float | None = 3.0  # clamp predicted clean latents (normalised units)
     seed: int = 0
     # Algorithm 1 returns decode(mu_best); a candidate sample evaluated on the way can be better (its cost is
@@ -74,8 +79,11 @@ class DCubedConfig:
             raise ValueError(f"dcubed: unknown schedule {self.schedule!r} (one of {', '.join(SCHEDULES)})")
         if self.start not in STARTS:
             raise ValueError(f"dcubed: unknown start {self.start!r} (one of {', '.join(STARTS)})")
-        if self.samples < 1 or self.eval_steps < 1:
-            raise ValueError(f"dcubed: samples and eval_steps must be >= 1 (got {self.samples}, {self.eval_steps})")
+        if self.samples < 1 or self.eval_steps < 1 or self.first_samples < 0:
+            raise ValueError(f"dcubed: samples and eval_steps must be >= 1, first_samples >= 0 (got {self.samples}, "
+                             f"{self.eval_steps}, {self.first_samples})")
+        if self.first_samples and self.start != "samples":
+            raise ValueError("dcubed: first_samples is the first batch of start: samples")
         if self.schedule == "strided" and self.start != "noise":
             raise ValueError("dcubed: the strided schedule starts from noise (start: noise)")
 
@@ -83,13 +91,18 @@ class DCubedConfig:
         """Whether evaluation k of `total` (1-based) guides the samples of the next step."""
         return self.guidance_scale > 0 and k < total and k > total - round(total * self.guide_fraction)
 
+    def first_batch(self) -> int:
+        """Candidates of the first evaluation (B unless first_samples says otherwise)."""
+        return self.first_samples or self.samples
+
     def rollouts(self, total: int) -> int:
-        """Rollouts of a run of `total` evaluations: B each, one per mean rolled out (every evaluation's on the
-        strided schedule; on the full one, none at step 0 -- the last evaluation, and the first with start:
-        samples), plus gradient_cost per guided step."""
+        """Rollouts of a run of `total` evaluations: B each (the first first_batch()), one per mean rolled out
+        (every evaluation's on the strided schedule; on the full one, none at step 0 -- the last evaluation,
+        and the first with start: samples), plus gradient_cost per guided step."""
         at_zero = 0 if self.schedule == "strided" else min(total, 1 + (self.start == "samples"))
         guided = sum(self.guided(k, total) for k in range(1, total + 1))
-        return total * (self.samples + 1) - at_zero + guided * self.gradient_cost
+        first_extra = self.first_batch() - self.samples if total else 0
+        return total * (self.samples + 1) - at_zero + guided * self.gradient_cost + first_extra
 
     def steps_for_budget(self, budget: int) -> int:
         """The most evaluations whose rollouts fit the budget (at least 1)."""
@@ -97,6 +110,15 @@ class DCubedConfig:
         while self.rollouts(k + 1) <= budget:
             k += 1
         return k
+
+    def fit_budget(self, budget: int):
+        """Set K for a budget of rollouts (the most evaluations of B that fit); with fill_budget and start:
+        samples the first evaluation then takes the rollouts left over."""
+        self.first_samples = 0
+        self.eval_steps = self.steps_for_budget(budget)
+        if self.fill_budget and self.start == "samples":
+            self.first_samples = self.samples + max(0, int(budget - self.rollouts(self.eval_steps)))
+        return self
 
     def budget(self) -> int:
         """Rollouts of this configuration as it stands."""
@@ -158,17 +180,19 @@ def evaluation_steps(n_steps: int, k: int, first: int | None = None) -> list[int
 
 
 class DCubed:
-    """Optimise one task problem with the skills' LDM; `problem` scores B candidates at once and
-    `mean_problem` (one environment) scores the predicted means."""
+    """Optimise one task problem with the skills' LDM; `problem` scores up to its n_envs candidates at once
+    and `mean_problem` the predicted means, one at a time (None: `problem`, in its first environment)."""
 
-    def __init__(self, skills, problem, mean_problem, cfg: DCubedConfig | None = None, grad_problem=None):
-        self.skills, self.problem, self.mean_problem = skills, problem, mean_problem
+    def __init__(self, skills, problem, mean_problem=None, cfg: DCubedConfig | None = None, grad_problem=None):
+        self.skills, self.problem = skills, problem
+        self.mean_problem = problem if mean_problem is None else mean_problem
         self.cfg = cfg or DCubedConfig()
         self.grad_problem = grad_problem  # a one-environment DifferentiableProblem, for the guided ablation
         if self.cfg.guidance_scale > 0 and grad_problem is None:
             raise ValueError("gradient guidance (guidance_scale > 0) needs a differentiable problem")
-        if problem.n_envs != self.cfg.samples:
-            raise ValueError(f"problem simulates {problem.n_envs} candidates, D-Cubed samples {self.cfg.samples}")
+        wanted = max(self.cfg.samples, self.cfg.first_batch() if self.cfg.start == "samples" else 0)
+        if problem.n_envs < wanted:
+            raise ValueError(f"problem simulates {problem.n_envs} candidates, D-Cubed samples {wanted}")
         self.n_hands = problem.spec.n_hands
         self.fixed_base = problem.spec.fixed_base
         if problem.horizon != skills.horizon:
@@ -195,8 +219,12 @@ class DCubed:
         self._best = (None, np.inf)  # the lowest-cost latents evaluated (sample or mean) and their cost
         self._mu_best, self._c_best, self._evaluations, self._gradient_rollouts = None, np.inf, 0, 0
         self._history, self._start = [], time.perf_counter()
+        self._pending_mean = None  # a mean whose rollout waits for the next batch (see _select)
         walk = self._strided if cfg.schedule == "strided" else self._full
         cancelled = walk(progress, should_stop)
+        if self._pending_mean is not None:  # cancelled with a mean not rolled out yet: roll it out alone
+            self._consider_mean(self._pending_mean)
+            self._history[-1].current_cost, self._pending_mean = self._current, None
         z, c = self._best
         if not cfg.return_best_evaluated and self._mu_best is not None:  # the paper's decode(mu_best)
             z, c = self._mu_best, self._c_best
@@ -209,10 +237,16 @@ class DCubed:
         cfg, sk = self.cfg, self.skills
         z, top, done = self._noise(), sk.n_steps - 1, 0
         if cfg.start == "samples":
-            # the first evaluation: B clean samples of the LDM (no selection on the way), then the best one
-            # re-noised to restart_step, q(z_top | z_best), where the other K - 1 evaluations begin
+            # the first evaluation: first_batch() clean samples of the LDM (no selection on the way), then the
+            # best one re-noised to restart_step, q(z_top | z_best), where the other K - 1 evaluations begin.
+            # Samples beyond B come from a generator of their own: the first B are those a run of B alone
+            # draws, and where none of the extra ones is best the run goes on as that run would.
+            extra = cfg.first_batch() - cfg.samples
+            extra_gen = torch.Generator(device=sk.device).manual_seed(cfg.seed + 2 ** 32) if extra > 0 else None
+            if extra_gen is not None:
+                z = torch.cat([z, self._noise(extra, extra_gen)])
             for i in range(top, -1, -1):
-                z = self._ancestral(z, i)
+                z = self._ancestral(z, i, extra_gen)
             taus = [0] + evaluation_steps(sk.n_steps, cfg.eval_steps - 1, cfg.restart_step)
             taus = taus[:cfg.eval_steps]
             self._evaluate(z)
@@ -272,7 +306,12 @@ class DCubed:
         before; with K of 200 it is up to 100 steps back, and N(mu_best, Sigma_i) puts it at step i - 1 with
         far too little noise: the LDM collapses it (decoded mean |a| 0.008 against 0.097 for its own samples,
         K = 3, test_dcubed.py). So the next samples always follow this step's best candidate; mu_best and
-        C_best decide only what is returned (return_best_evaluated: False)."""
+        C_best decide only what is returned (return_best_evaluated: False).
+
+        So mu_i's cost decides nothing about the next samples, and where the problem has room for one more
+        candidate (and scores the means too) mu_i is rolled out with the next step's batch, B + 1 in one
+        simulation, instead of alone: the same rollouts and the same result, one batched simulation fewer per
+        evaluation (a batch of 1 uses one of the CPU's cores; docs/sim.md)."""
         if i == 0:
             z_best = self._evaluate(self._ancestral(z, 0))
             if self._batch_best < self._c_best or not self.cfg.select:
@@ -281,12 +320,21 @@ class DCubed:
         z_best = self._evaluate(z)
         mu, var, _ = self.skills.posterior(self._flat(z_best), i, self.cfg.clip_x0)
         mu = self._unflat(mu)
-        self._consider_mean(mu)
+        if self.mean_problem is self.problem and self.problem.n_envs > self.cfg.samples:
+            self._pending_mean = mu  # rolled out with the next batch (_evaluate)
+        else:
+            self._consider_mean(mu)
         return mu, var[0].sqrt()
 
     def _evaluate(self, z):
-        """Roll out the B candidates; returns the best one (1, hands, 15, Z)."""
-        costs = self.problem.evaluate(self.actions(z))
+        """Roll out the B candidates (and a pending mean in the same batch, considered first, as it was
+        predicted first); returns the best one (1, hands, 15, Z)."""
+        pending, self._pending_mean = self._pending_mean, None
+        batch = z if pending is None else torch.cat([z, pending])
+        costs = self.problem.evaluate(self.actions(batch))
+        if pending is not None:
+            self._consider_mean(pending, float(costs[-1]))
+            self._history[-1].current_cost, costs = self._current, costs[:-1]
         self._evaluations += len(costs)
         b = int(np.argmin(costs))
         self._batch_best, self._current = float(costs[b]), float("nan")
@@ -294,9 +342,11 @@ class DCubed:
             self._best = (z[b][None].clone(), float(costs[b]))
         return z[b][None]
 
-    def _consider_mean(self, mu) -> bool:
-        """Roll out a predicted mean; it becomes mu_best when it beats C_best (always, without selection)."""
-        cost = float(self.mean_problem.evaluate(self.actions(mu))[0])
+    def _consider_mean(self, mu, cost: float | None = None) -> bool:
+        """Roll out a predicted mean (unless its cost is given: rolled out in a batch); it becomes mu_best when
+        it beats C_best (always, without selection)."""
+        if cost is None:
+            cost = float(self.mean_problem.evaluate(self.actions(mu))[0])
         self._evaluations += 1
         self._current = cost
         if cost < self._best[1]:
@@ -316,18 +366,25 @@ class DCubed:
             progress(record)
 
     # -- the LDM's reverse process
-    def _noise(self):
-        return torch.randn(self._shape, generator=self._gen, device=self.skills.device)
+    def _noise(self, n: int | None = None, gen: torch.Generator | None = None):
+        """Standard normal latents for n samples (default B), from the run's generator unless told."""
+        shape = self._shape if n is None else (n,) + self._shape[1:]
+        return torch.randn(shape, generator=self._gen if gen is None else gen, device=self.skills.device)
 
     def _mean(self, z, i):
         mu, _, _ = self.skills.posterior(self._flat(z), i, self.cfg.clip_x0)
         return self._unflat(mu)
 
-    def _ancestral(self, z, i):
-        """One step of the LDM's ancestral sampling, z_i -> z_{i-1}, for every sample."""
+    def _ancestral(self, z, i, extra_gen=None):
+        """One step of the LDM's ancestral sampling, z_i -> z_{i-1}, for every sample (the noise of samples
+        beyond B from `extra_gen`, when given)."""
         mu, var, _ = self.skills.posterior(self._flat(z), i, self.cfg.clip_x0)
         mu = self._unflat(mu)
-        return mu + var[0].sqrt() * self._noise() if i > 0 else mu
+        if i == 0:
+            return mu
+        noise = self._noise(len(mu)) if extra_gen is None else torch.cat(
+            [self._noise(), self._noise(len(mu) - self.cfg.samples, extra_gen)])
+        return mu + var[0].sqrt() * noise
 
     def _guided(self, mu: torch.Tensor) -> torch.Tensor:
         """mu - gamma * d cost(decode(mu)) / d mu, through the decoder and the differentiable simulator (one

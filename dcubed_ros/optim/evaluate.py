@@ -1,10 +1,12 @@
 """The evaluation runner: methods x tasks x goals x seeds at equal simulator budgets, resumable.
 
 Every finished run is one JSON line in `results.jsonl` (flushed as it completes), keyed by method, task,
-goal, seed, budget, samples and profile; running again skips the keys already there, so an evaluation can be
-accumulated over several sittings or machines. `table()` turns the lines into the paper's table layout
-(mean +- std of the normalised improvement per method and task); `report.write_report()` draws the figures
-(IQM with bootstrap CIs, ablations, improvement over the diffusion steps).
+goal, seed, budget, samples, profile, the goal file's version and a digest of the method's settings; running
+again skips the keys already there, so an evaluation can be accumulated over several sittings or machines,
+and a cell whose goals or settings changed since is run again (its old row stays, as the record). `table()`
+turns the lines into the paper's table layout (mean +- std of the normalised improvement per method and
+task); `report.write_report()` draws the figures (IQM with bootstrap CIs, ablations, improvement over the
+diffusion steps).
 
 Runs go to local processes (`workers`) or, with `ray=ADDRESS`, to Ray remote tasks on a cluster; either way
 each result is recorded the moment it arrives.
@@ -38,6 +40,7 @@ class RunKey:
     samples: int
     profile: str
     goals: str = ""  # the goal file's version (sim.goals.version); rows from before it was recorded have ""
+    settings: str = ""  # planning.settings_digest of the method's settings; "" in rows from before it was recorded
 
 
 def run_one(key: RunKey, arch: str | None = None) -> dict:
@@ -202,15 +205,39 @@ def load_results(path) -> list[dict]:
     return rows
 
 
-def key_of(row: dict) -> RunKey:
-    return RunKey(*(row.get(f, "") for f in RunKey.__dataclass_fields__))
+def key_of(row: dict, digests=None) -> RunKey:
+    """The row's key. With `digests` (current_digests), a row from before settings were recorded is taken to
+    be of the current settings (it is, unless a later change re-marked it: see docs/eval/README.md)."""
+    key = RunKey(*(row.get(f, "") for f in RunKey.__dataclass_fields__))
+    if digests is not None and not key.settings:
+        key = RunKey(*(list(asdict(key).values())[:-1] + [digests(key.method, key.profile)]))
+    return key
 
 
-def rows_on_shipped_goals(rows: list[dict]) -> tuple[list[dict], int]:
-    """The rows measured on the goal files shipped now, and how many others (older goals) were left out."""
+def current_digests():
+    """settings_digest(method, profile), each computed once (None for a method or profile that is gone)."""
+    from .planning import settings_digest
+
+    cache = {}
+
+    def digest(method, profile):
+        if (method, profile) not in cache:
+            try:
+                cache[method, profile] = settings_digest(method, profile)
+            except (ValueError, KeyError, FileNotFoundError):
+                cache[method, profile] = None
+        return cache[method, profile]
+
+    return digest
+
+
+def current_rows(rows: list[dict]) -> tuple[list[dict], int]:
+    """The rows measured on the goal files shipped now with the methods' settings of now, and how many others
+    (older goals or settings) were left out."""
     from ..sim import goals
 
     versions: dict[tuple, str] = {}
+    digests = current_digests()
     kept = []
     for r in rows:
         at = (r["task"], r["profile"])
@@ -219,7 +246,7 @@ def rows_on_shipped_goals(rows: list[dict]) -> tuple[list[dict], int]:
                 versions[at] = goals.version(*at)
             except FileNotFoundError:
                 versions[at] = None
-        if r.get("goals", "") == versions[at]:
+        if r.get("goals", "") == versions[at] and key_of(r, digests).settings == digests(r["method"], r["profile"]):
             kept.append(r)
     return kept, len(rows) - len(kept)
 
@@ -269,12 +296,13 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
     out.mkdir(parents=True, exist_ok=True)
     results_path, state_dir = out / "results.jsonl", out / "partial"  # partial: groups part way (run_cells)
     rows = load_results(results_path)
-    done = {key_of(r) for r in rows}
+    digests = current_digests()
+    done = {key_of(r, digests) for r in rows}
     # seeds and goals outermost: an evaluation stopped part way has covered every method and task evenly
     from ..sim.goals import version
 
     goal_files = {t: version(t, profile) for t in tasks}
-    todo = [RunKey(m, t, g, s, budget, samples, profile, goal_files[t])
+    todo = [RunKey(m, t, g, s, budget, samples, profile, goal_files[t], digests(m, profile))
             for s in seeds for g in goals for t in tasks for m in methods]
     todo = [k for k in todo if k not in done]
     units = work_units(todo, together)
@@ -301,10 +329,10 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
                 record(row)
             if len(unit) > 1:  # the group's rows are in: its saved state is of no more use
                 discard(group_state_path(state_dir, unit))
-    current, older = rows_on_shipped_goals(rows)
+    current, older = current_rows(rows)
     if older:
-        log(f"{older} rows of {results_path} were measured on goal files other than the shipped ones: the table "
-            f"and the report leave them out (they stay in the file)")
+        log(f"{older} rows of {results_path} were measured on goal files or method settings other than the shipped "
+            f"ones: the table and the report leave them out (they stay in the file)")
     (out / "table.md").write_text(table(current))
     if report:
         from .report import write_report

@@ -130,11 +130,7 @@ def rollout_budget(req: PlanRequest) -> int:
     if req.budget:
         return int(req.budget)
     if req.method in DCUBED_VARIANTS:
-        from .dcubed import DCubedConfig
-
-        cfg = DCubedConfig(**optimiser_settings(req.method, req.profile))
-        cfg.samples = int(req.samples or cfg.samples)
-        return cfg.budget()
+        return dcubed_config(req).budget()
     return int(baseline_config(req).budget)
 
 
@@ -148,6 +144,15 @@ def optimiser_settings(method: str, profile: str) -> dict:
     if method in GRADIENT_METHODS:
         out.setdefault("gradient_cost", float(settings.get("gradient_rollout_cost", 1.0)))
     return out
+
+
+def settings_digest(method: str, profile: str) -> str:
+    """A short digest of `method`'s settings in `profile` (optimiser_settings): evaluation rows record it, so a
+    changed setting makes the old rows another measurement instead of mixing with the new ones."""
+    import hashlib
+
+    text = json.dumps(optimiser_settings(method, profile), sort_keys=True, default=str)
+    return hashlib.sha1(text.encode()).hexdigest()[:10]
 
 
 def joint_trajectory(task: str, profile: str, actions: np.ndarray, base: str = "free"):
@@ -235,6 +240,17 @@ def actions_from_trajectory(task: str, profile: str, names, positions, base: str
     return np.clip(np.concatenate(per_hand, axis=1), -1.0, 1.0)
 
 
+def dcubed_config(req: PlanRequest):
+    """D-Cubed's (or a variant's) settings for `req`: its config's defaults, the profile's settings, then the
+    request's (B, and K fitted to the budget)."""
+    from .dcubed import DCubedConfig
+
+    cfg = DCubedConfig(**optimiser_settings(req.method, req.profile))
+    cfg.seed = req.seed
+    cfg.samples = int(req.samples or cfg.samples)
+    return cfg.fit_budget(int(req.budget)) if req.budget else cfg
+
+
 def baseline_config(req: PlanRequest):
     """A baseline's settings for `req`: its config's defaults, the profile's settings, then the request's."""
     from .baselines import BASELINES
@@ -257,17 +273,14 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
     from ..skills.pretrained import load_skills
     from ..skills.raw_diffusion import load_raw_actions
     from .baselines import BASELINES
-    from .dcubed import DCubed, DCubedConfig
+    from .dcubed import DCubed
     from .problem import DifferentiableProblem
 
-    settings = optimiser_settings(check_request(req).method, req.profile)
-    if req.method in DCUBED_VARIANTS:  # its config's defaults, the profile's settings, then the request's
-        cfg = DCubedConfig(**settings)
-        cfg.seed = req.seed
-        cfg.samples = int(req.samples or cfg.samples)
-        if req.budget:
-            cfg.eval_steps = cfg.steps_for_budget(int(req.budget))
-        samples, needs_skills, differentiable = cfg.samples, True, False
+    check_request(req)
+    if req.method in DCUBED_VARIANTS:
+        cfg = dcubed_config(req)
+        # room for B candidates and their predicted mean in one batch (DCubed._select), or the first batch
+        samples, needs_skills, differentiable = max(cfg.samples + 1, cfg.first_batch()), True, False
     else:
         _, opt_cls, needs_skills = BASELINES[req.method]
         cfg = baseline_config(req)
@@ -281,23 +294,25 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
     problem_cls = DifferentiableProblem if differentiable else Problem
     base, goal = req.base or "free", resolve_goal(req)
     problem = problem_cls(req.task, req.goal_index, req.profile, n_envs=samples, arch=req.arch, base=base, goal=goal)
-    mean_problem = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch, base=base, goal=goal)
+    # the plan is scored in the batch simulator's first environment (one simulator, one kernel compile), except
+    # a gradient method's, whose differentiable simulator takes whole batches
+    score_problem = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch, base=base,
+                            goal=goal) if differentiable else problem
     grad_problem = None
     try:
         if req.method in DCUBED_VARIANTS:
             if cfg.guidance_scale > 0:
                 grad_problem = DifferentiableProblem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch,
                                                      base=base, goal=goal)
-            result = DCubed(skills, problem, mean_problem, cfg, grad_problem).run(progress, should_stop)
+            result = DCubed(skills, problem, None, cfg, grad_problem).run(progress, should_stop)
         else:
             result = opt_cls(problem, cfg, skills=skills).run(progress, should_stop)
-        final = mean_problem.rollout(result.actions[None])[0]
-        d0 = mean_problem.d0
-        dT = float(mean_problem.metric(final))
+        final = score_problem.rollout(result.actions[None])[0]
+        d0 = score_problem.d0
+        dT = float(score_problem.metric(final))
     finally:
-        for p in (problem, mean_problem, grad_problem):
-            if p is not None:
-                p.close()
+        for p in {id(p): p for p in (problem, score_problem, grad_problem) if p is not None}.values():
+            p.close()
     names, positions = joint_trajectory(req.task, req.profile, result.actions, base)
     return Plan(req, result.actions, names, positions, result.cost, d0, dT,
                 float(max(0.0, (d0 - dT) / max(d0, 1e-12))), result.evaluations,

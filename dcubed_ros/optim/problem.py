@@ -2,6 +2,7 @@
 
     prob = Problem("folding", goal_index=0, profile="quick", n_envs=8)
     costs = prob.evaluate(actions)        # (B, T, A) -> in-loop costs (B,), from the initial state
+    prob.evaluate(actions[:1])            # fewer candidates than n_envs: only those are simulated
     prob.improvement(final_particles)     # the paper's normalised improvement of final states
 
     dprob = DifferentiableProblem("folding", 0, "quick", n_envs=1)
@@ -44,10 +45,11 @@ class Problem:
         return self._d0_loop
 
     def rollout(self, actions) -> np.ndarray:
-        """Final particles (B, N, 3) of B action sequences (B, T, A), each from the initial state."""
+        """Final particles (B, N, 3) of B action sequences (B, T, A), each from the initial state; B may be fewer
+        than n_envs (the simulator then steps, and is charged for, those alone)."""
         actions = np.asarray(actions)
-        if actions.shape[0] != self.n_envs:
-            raise ValueError(f"this problem simulates {self.n_envs} candidates at once, got {actions.shape[0]}")
+        if not 1 <= actions.shape[0] <= self.n_envs:
+            raise ValueError(f"this problem simulates 1 to {self.n_envs} candidates at once, got {actions.shape[0]}")
         self.sim.set_state(self.initial_state)
         final = self.sim.rollout(actions)
         self.evaluations += len(actions)

@@ -85,7 +85,11 @@ class MPMBatch:
         self.box_hi = ti.Vector.field(3, ti.i32)  # exclusive
         fb.dense(ti.i, B).place(self.box_lo, self.box_hi)
         self.box_size = ti.Vector.field(3, ti.i32)  # the largest box's nodes per axis
-        fb.place(self.box_size)
+        # Environments 0 .. n_active - 1 are stepped, the others left as they are: one batch serves candidates
+        # fewer than B (a predicted mean, the chosen plan, a smaller batch) at the cost of those alone, so a
+        # planner needs one simulator (one kernel compile) instead of one per batch size.
+        self.n_active = ti.field(ti.i32)
+        fb.place(self.box_size, self.n_active)
         # material per environment: mu, lambda, yield stress
         self.mu = ti.field(ti.f32)
         self.lam = ti.field(ti.f32)
@@ -102,6 +106,7 @@ class MPMBatch:
         self.prim_t = ti.Vector.field(3, ti.f32)
         fb.dense(ti.ijk, (self.S + 1, B, P)).place(self.prim_R, self.prim_t)
         self._tree = fb.finalize()
+        self.set_active(n_envs)
         self.set_gravity(np.asarray(gravity, dtype=np.float32) * gravity_scale)
 
     def destroy(self):
@@ -122,6 +127,12 @@ class MPMBatch:
         return dense, 0
 
     # ------------------------------------------------------------------ set-up
+    def set_active(self, n: int):
+        """Step only environments 0 .. n - 1 from now on (1 <= n <= B)."""
+        if not 1 <= int(n) <= self.B:
+            raise ValueError(f"active environments must be 1..{self.B}, got {n}")
+        self.n_active[None] = int(n)
+
     def set_gravity(self, g):
         g = np.broadcast_to(np.asarray(g, dtype=np.float32), (self.B, 3))
         self.gravity.from_numpy(np.ascontiguousarray(g))
@@ -203,7 +214,7 @@ class MPMBatch:
     def find_boxes(self):
         """Each environment's box of grid nodes that its particles' B-spline stencils reach (3 nodes on from the
         base node along each axis), and the size of the largest box, which the grid passes loop over."""
-        for I in range(self.B * ENV_STRIDE):
+        for I in range(self.n_active[None] * ENV_STRIDE):
             if I % ENV_STRIDE == 0:
                 b = I // ENV_STRIDE
                 lo = ti.Vector([self.n_grid, self.n_grid, self.n_grid])
@@ -215,7 +226,7 @@ class MPMBatch:
                 self.box_lo[b] = lo
                 self.box_hi[b] = ti.min(hi + 3, self.n_grid)
         ti.loop_config(serialize=True)
-        for b in range(self.B):
+        for b in range(self.n_active[None]):
             if b == 0:
                 self.box_size[None] = ti.Vector([0, 0, 0])
             self.box_size[None] = ti.max(self.box_size[None], self.box_hi[b] - self.box_lo[b])
@@ -231,7 +242,7 @@ class MPMBatch:
     @ti.func
     def zero_boxes(self):
         n = self.box_size[None]
-        for I in range(self.B * n[0] * n[1] * n[2]):
+        for I in range(self.n_active[None] * n[0] * n[1] * n[2]):
             b, node, inside = self.box_node(I)
             if inside:
                 self.grid_v[b, node] = ti.Vector.zero(ti.f32, 3)
@@ -283,19 +294,19 @@ class MPMBatch:
         with float atomic adds, whose order varies: not bit-reproducible.
         """
         if ti.static(self.scatter_per_env):
-            for I in range(self.B * ENV_STRIDE):
+            for I in range(self.n_active[None] * ENV_STRIDE):
                 if I % ENV_STRIDE == 0:
                     for p in range(self.N):
                         self.scatter(I // ENV_STRIDE, p, True)
         else:
-            for b, p in self.x:
-                self.scatter(b, p, False)
+            for I in range(self.n_active[None] * self.N):
+                self.scatter(I // self.N, I % self.N, False)
 
     @ti.func
     def update_nodes(self, s):
         """Momentum -> velocity, gravity, primitive contact (substep s), walls and floor, in every box."""
         n = self.box_size[None]
-        for I in range(self.B * n[0] * n[1] * n[2]):
+        for I in range(self.n_active[None] * n[0] * n[1] * n[2]):
             b, node, inside = self.box_node(I)
             if inside:
                 m = self.grid_m[b, node]
@@ -319,7 +330,7 @@ class MPMBatch:
         """Grid to particles: velocity, APIC C, position, deformation and the next p2g's affine term."""
         lo = self.bound * self.dx
         hi = 1.0 - self.bound * self.dx
-        for I in range(self.B * self.N):
+        for I in range(self.n_active[None] * self.N):
             b, p = I // self.N, I % self.N
             base, fx, w = bspline_weights(self.x[b, p], self.inv_dx)
             new_v, new_C = gather(self.grid_v, b, base, fx, w, self.inv_dx)

@@ -4,6 +4,7 @@
     sim.reset()
     final = sim.rollout(actions)        # actions (B, T, action_dim) in [-1, 1] -> particles (B, N, 3)
     state = sim.get_state()             # branch: set_state(state) puts one saved state in every env
+    sim.rollout(actions[:3])            # fewer than B rows: only environments 0..2 are stepped (and paid for)
 
 Actions are clipped to [-1, 1] (as DexDeform does); NaN or infinite actions, or a wrong shape, are refused
 before any kernel runs.
@@ -126,22 +127,37 @@ class Simulator:
 
     # ------------------------------------------------------------------ stepping
     def check_actions(self, actions, n_steps: int | None = None) -> np.ndarray:
-        """Validate and clip actions shaped (B, T, A) (or (B, A) for one step); errors say what is wrong."""
+        """Validate and clip actions shaped (n, T, A) (or (n, A) for one step), n <= B environments; errors say
+        what is wrong."""
         a = np.asarray(actions, dtype=np.float64)
         if a.ndim == 2 and n_steps is None:
             a = a[:, None, :]
-        if a.ndim != 3 or a.shape[0] != self.B or a.shape[2] != self.action_dim:
-            raise ValueError(f"actions must be shaped (B={self.B}, T, {self.action_dim}) for {len(self.scene.hands)} "
-                             f"hand(s){' with a fixed base' if self.scene.fixed_base else ''}, got {a.shape}")
+        if a.ndim != 3 or not 1 <= a.shape[0] <= self.B or a.shape[2] != self.action_dim:
+            raise ValueError(f"actions must be shaped (n <= B={self.B}, T, {self.action_dim}) for "
+                             f"{len(self.scene.hands)} hand(s){' with a fixed base' if self.scene.fixed_base else ''}, "
+                             f"got {a.shape}")
         if not np.all(np.isfinite(a)):
             env, step, dim = np.argwhere(~np.isfinite(a))[0]
             raise ValueError(f"non-finite action (env {env}, step {step}, dim {dim}): {a[env, step, dim]}")
         return np.clip(a, -1.0, 1.0)
 
     def step(self, actions):
-        """One env step for all B environments with actions (B, A)."""
+        """One env step of environments 0 .. n - 1 with actions (n, A), n <= B."""
         a = self.check_actions(actions)
-        self._step(a[:, 0])
+        self._activate(len(a))
+        self._step(self._padded(a[:, 0]))
+
+    def _activate(self, n: int):
+        """Step environments 0 .. n - 1 only (the MPM's cost follows n; the hand rig is cheap numpy and keeps B)."""
+        if n != getattr(self, "_active", self.B):
+            self.mpm.set_active(n)
+            self._active = n
+
+    def _padded(self, a: np.ndarray) -> np.ndarray:
+        """One step's actions (n, A) padded with zeros (holding still) to the rig's B environments."""
+        if len(a) == self.B:
+            return a
+        return np.concatenate([a, np.zeros((self.B - len(a), a.shape[1]))])
 
     def _step(self, a: np.ndarray):
         if self.hands.n_primitives:
@@ -151,22 +167,25 @@ class Simulator:
         self.steps_taken += 1
 
     def rollout(self, actions, record_every: int = 0, callback=None):
-        """Run actions (B, T, A) from the current state.
+        """Run actions (n, T, A), n <= B, in environments 0 .. n - 1 from the current state (the others are
+        not stepped and cost nothing).
 
-        Returns the final particles (B, N, 3); with record_every=k also a list of particle arrays after every
+        Returns the final particles (n, N, 3); with record_every=k also a list of particle arrays after every
         k-th step (and the last). `callback(step, sim)` runs after each step (progress bars, rendering).
         """
         a = self.check_actions(actions, n_steps=np.shape(actions)[1] if np.ndim(actions) == 3 else None)
+        n = len(a)
+        self._activate(n)
         frames = []
         for i in range(a.shape[1]):
-            self._step(a[:, i])
+            self._step(self._padded(a[:, i]))
             if callback is not None:
                 callback(i, self)
             if record_every and ((i + 1) % record_every == 0 or i + 1 == a.shape[1]):
-                frames.append(self.particles())
-        final = self.particles()
+                frames.append(self.particles()[:n])
+        final = self.particles()[:n]
         # (g2p clamps positions into the domain, which would hide a NaN there; velocities show it)
-        if not (np.all(np.isfinite(final)) and np.all(np.isfinite(self.mpm.v.to_numpy()))):
+        if not (np.all(np.isfinite(final)) and np.all(np.isfinite(self.mpm.v.to_numpy()[:n]))):
             raise FloatingPointError(f"simulation became non-finite in scene {self.scene.name!r}")
         return (final, frames) if record_every else final
 
