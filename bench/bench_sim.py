@@ -15,12 +15,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -29,6 +27,7 @@ import numpy as np
 from dcubed_ros import config
 from dcubed_ros.sim import Simulator
 from dcubed_ros.sim.demos import fold_disc_actions, fold_disc_scene
+from side_by_side import alternated, old_tree, tree_env  # bench/, beside this script
 
 
 def timed_rollout(sim: Simulator, actions: np.ndarray, warmup: int) -> float:
@@ -90,34 +89,21 @@ def main():
 
 def run_tree(tree: Path, args, out: Path) -> list[dict]:
     """bench_sim.py of `tree` in a fresh process importing that tree's package and config; its JSON rows."""
-    env = dict(os.environ, PYTHONPATH=str(tree), DCUBED_CONFIG_DIR=str(tree / "config"))
     cmd = [sys.executable, str(tree / "bench" / "bench_sim.py"), "--arch", args.arch, "--profiles", args.profiles,
            "--batches", args.batches, "--json", str(out)] + (["--steps", str(args.steps)] if args.steps else [])
-    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(cmd, env=tree_env(tree), check=True, stdout=subprocess.DEVNULL)
     return [r for r in json.loads(out.read_text()) if "B" in r]
 
 
 def compare(args):
-    here = Path(__file__).resolve().parent.parent
-    rev = subprocess.run(["git", "-C", str(here), "rev-parse", "--short", args.compare], check=True,
-                         capture_output=True, text=True).stdout.strip()
-    with tempfile.TemporaryDirectory(prefix="bench-sim-") as tmp:
-        old = Path(tmp) / rev
-        subprocess.run(["git", "-C", str(here), "worktree", "add", "--detach", str(old), rev], check=True,
-                       capture_output=True)
-        try:
-            times: dict[tuple, dict[str, list[float]]] = {}
-            trees = [("old", old), ("new", here)]
-            for r in range(args.rounds):
-                for label, tree in trees if r % 2 == 0 else trees[::-1]:  # ABBA: drift hits both alike
-                    for row in run_tree(tree, args, Path(tmp) / "rows.json"):
-                        cell = times.setdefault((row["profile"], row["B"]), {"old": [], "new": []})
-                        cell[label].append(row["s_per_env_step"])
-                        cell.setdefault(label + "_row", row)
-                    print(f"round {r + 1}/{args.rounds}: {label} ({rev if label == 'old' else 'this tree'}) done",
-                          flush=True)
-        finally:
-            subprocess.run(["git", "-C", str(here), "worktree", "remove", "--force", str(old)], check=False)
+    times: dict[tuple, dict[str, list[float]]] = {}
+    with old_tree(args.compare) as (rev, old):
+        for r, label, tree in alternated(old, args.rounds):
+            for row in run_tree(tree, args, old.parent / "rows.json"):
+                cell = times.setdefault((row["profile"], row["B"]), {"old": [], "new": []})
+                cell[label].append(row["s_per_env_step"])
+                cell.setdefault(label + "_row", row)
+            print(f"round {r + 1}/{args.rounds}: {label} ({rev if label == 'old' else 'this tree'}) done", flush=True)
     print(f"\n{rev} (old) against this tree (new), medians of {args.rounds} alternated runs each:")
     print("| profile | B | substeps old / new | ms per env step old | new | speed-up | "
           "M particle-substeps/s old | new |")

@@ -34,6 +34,7 @@ quick:
     dcubed:
       samples: 8               # B candidates per evaluation
       eval_steps: 10           # K of the LDM's 200 reverse steps roll out and select: 10 x 8 + 8 means = 88 rollouts
+      default_budget: 90       # without --budget: the baselines' 90 (K = 10, the first batch 10)
       start: samples           # first B clean LDM samples, the best re-noised to restart_step (a deviation, measured:
       restart_step: 100        #   docs/eval/README.md); `start: noise` is the paper's (10 x 9 - 1 = 89 rollouts)
       fill_budget: true        # what K whole evaluations leave of a --budget goes to the first batch (30: 13 + 8 + 1

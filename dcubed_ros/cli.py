@@ -239,11 +239,9 @@ def cmd_replay(args) -> int:
 
 def default_budget(profile: str) -> int:
     """D-Cubed's rollouts in the profile: the budget every method of an evaluation gets unless told."""
-    from .optim.dcubed import DCubedConfig
-    from .optim.planning import optimiser_settings
+    from .optim.planning import PlanRequest, rollout_budget
 
-    cfg = DCubedConfig(**optimiser_settings("dcubed", profile))
-    return cfg.budget()
+    return rollout_budget(PlanRequest(method="dcubed", profile=profile))
 
 
 def cmd_eval(args) -> int:
@@ -416,8 +414,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", default="0,1", help="seeds (default: 0,1)")
     p.add_argument("--budget", type=int, default=0,
                    help="simulator rollouts per run, equal for every method (default 0: D-Cubed's budget in the "
-                        "profile, eval_steps x samples plus one per mean rolled out (none for clean latents): "
-                        "quick 10 x 8 + 8 = 88, paper 50 x 17 - 1 = 849)")
+                        "profile: quick 90 (default_budget), paper 50 x 17 - 1 = 849 (eval_steps x samples plus "
+                        "one per mean rolled out, none for clean latents))")
     p.add_argument("--samples", type=int, default=0,
                    help="candidates per batch for every method (0 = each method's profile default)")
     p.add_argument("--workers", type=int, default=1,

@@ -58,6 +58,7 @@ class DCubedConfig:
     restart_step: int = 100  # start: samples -- the diffusion step the best first sample is re-noised to
     first_samples: int = 0  # start: samples -- candidates of the first evaluation; 0 = B
     fill_budget: bool = False  # fit_budget gives the first evaluation what K evaluations of B leave over
+    default_budget: int = 0  # rollouts of a request that names none; 0 = what eval_steps evaluations take
     clip_x0: float | None = 3.0  # clamp predicted clean latents (normalised units)
     seed: int = 0
     # Algorithm 1 returns decode(mu_best); a candidate sample evaluated on the way can be better (its cost is

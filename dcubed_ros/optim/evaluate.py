@@ -178,8 +178,10 @@ def code_version() -> str | None:
 
 
 def plan_file_name(key: RunKey) -> str:
+    """plans/<method>-<task>-g<goal>-s<seed>-budget<b>-samples<s>-<profile>-<goals>[-<settings>].npy: a run
+    of other settings keeps its own file."""
     return (f"plans/{key.method}-{key.task}-g{key.goal}-s{key.seed}-budget{key.budget}-samples{key.samples}-"
-            f"{key.profile}-{key.goals or 'nogoals'}.npy")
+            f"{key.profile}-{key.goals or 'nogoals'}{'-' + key.settings if key.settings else ''}.npy")
 
 
 def save_actions(out: Path, key: RunKey, actions) -> str:

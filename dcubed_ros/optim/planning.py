@@ -248,7 +248,8 @@ def dcubed_config(req: PlanRequest):
     cfg = DCubedConfig(**optimiser_settings(req.method, req.profile))
     cfg.seed = req.seed
     cfg.samples = int(req.samples or cfg.samples)
-    return cfg.fit_budget(int(req.budget)) if req.budget else cfg
+    budget = int(req.budget or cfg.default_budget)
+    return cfg.fit_budget(budget) if budget else cfg
 
 
 def baseline_config(req: PlanRequest):
