@@ -263,4 +263,5 @@ def test_the_raw_action_ablation_plans_through_the_planner():
     from dcubed_ros.optim.planning import PlanRequest, make_plan
 
     plan = make_plan(PlanRequest("flip", 2, "dcubed_raw", "quick", seed=0, budget=3, arch="cpu", samples=2))
-    assert plan.evaluations == 2 and plan.actions.shape == (150, 16) and np.isfinite(plan.final_distance)
+    # one evaluation of clean samples (K = 1), the first batch filled to the whole budget (fill_budget)
+    assert plan.evaluations == 3 and plan.actions.shape == (150, 16) and np.isfinite(plan.final_distance)
