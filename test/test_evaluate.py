@@ -424,8 +424,12 @@ def test_a_killed_evaluation_takes_its_workers_with_it(tmp_path):
 
 def test_an_evaluation_without_a_budget_gets_the_profiles_dcubed_budget():
     """The documented full-protocol command leaves --budget out: every method then gets D-Cubed's 849 (50
-    evaluations of 16 candidates and a mean, none at step 0); quick starts from 8 clean samples (no mean)."""
+    evaluations of 16 candidates and a mean, none at step 0); quick names its default_budget, the baselines' 90
+    (K = 10 evaluations of 8 and 8 means take 88, the first batch the 2 left over)."""
     from dcubed_ros.cli import default_budget
+    from dcubed_ros.optim.planning import PlanRequest, dcubed_config
 
-    assert default_budget("quick") == 10 * 8 + 8
+    assert default_budget("quick") == 90
+    cfg = dcubed_config(PlanRequest(method="dcubed", profile="quick"))
+    assert (cfg.eval_steps, cfg.first_batch(), cfg.budget()) == (10, 10, 90)
     assert default_budget("paper") == 50 * (16 + 1) - 1
