@@ -148,10 +148,12 @@ def optimiser_settings(method: str, profile: str) -> dict:
 
 def settings_digest(method: str, profile: str) -> str:
     """A short digest of `method`'s settings in `profile` (optimiser_settings): evaluation rows record it, so a
-    changed setting makes the old rows another measurement instead of mixing with the new ones."""
+    changed setting makes the old rows another measurement instead of mixing with the new ones. The default
+    budget is left out: a row keys the budget it ran at on its own."""
     import hashlib
 
-    text = json.dumps(optimiser_settings(method, profile), sort_keys=True, default=str)
+    settings = {k: v for k, v in optimiser_settings(method, profile).items() if k not in ("budget", "default_budget")}
+    text = json.dumps(settings, sort_keys=True, default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:10]
 
 
