@@ -71,7 +71,7 @@ def main():
                 res = DCubed(skills, prob, None, cfg).run()
                 final = prob.rollout(res.actions[None])[0]
                 row = {"task": task, "goal": int(goal), "seed": seed, "variant": name, "B": cfg.samples,
-                       "first_batch": cfg.first_batch() if cfg.start == "samples" else cfg.samples,
+                       "first_batch": cfg.first_batch(),
                        "K": cfg.eval_steps, "budget": args.budget, "rollouts": res.evaluations,
                        "improvement": float(prob.improvement(final)), "in_loop_cost": res.cost,
                        "first_batch_best": res.history[0].batch_best, "wall_s": time.perf_counter() - start,

@@ -183,6 +183,8 @@ def test_the_first_evaluation_can_be_clean_samples():
     assert again.evaluations == 12 and plain.evaluations == 10
     with pytest.raises(ValueError, match="start"):
         DCubedConfig(start="later")
+    with pytest.raises(ValueError, match="first_samples adds to the B = 3"):  # a smaller first batch was ignored
+        DCubedConfig(samples=3, start="samples", first_samples=2)
 
 
 class LosingExtras(CountingToy):

@@ -85,6 +85,9 @@ class DCubedConfig:
                              f"{self.eval_steps}, {self.first_samples})")
         if self.first_samples and self.start != "samples":
             raise ValueError("dcubed: first_samples is the first batch of start: samples")
+        if 0 < self.first_samples < self.samples:
+            raise ValueError(f"dcubed: first_samples adds to the B = {self.samples} samples of the first batch "
+                             f"(0, or {self.samples} or more; got {self.first_samples})")
         if self.schedule == "strided" and self.start != "noise":
             raise ValueError("dcubed: the strided schedule starts from noise (start: noise)")
 
@@ -191,9 +194,8 @@ class DCubed:
         self.grad_problem = grad_problem  # a one-environment DifferentiableProblem, for the guided ablation
         if self.cfg.guidance_scale > 0 and grad_problem is None:
             raise ValueError("gradient guidance (guidance_scale > 0) needs a differentiable problem")
-        wanted = max(self.cfg.samples, self.cfg.first_batch() if self.cfg.start == "samples" else 0)
-        if problem.n_envs < wanted:
-            raise ValueError(f"problem simulates {problem.n_envs} candidates, D-Cubed samples {wanted}")
+        if problem.n_envs < self.cfg.first_batch():
+            raise ValueError(f"problem simulates {problem.n_envs} candidates, D-Cubed samples {self.cfg.first_batch()}")
         self.n_hands = problem.spec.n_hands
         self.fixed_base = problem.spec.fixed_base
         if problem.horizon != skills.horizon:
@@ -224,8 +226,7 @@ class DCubed:
         walk = self._strided if cfg.schedule == "strided" else self._full
         cancelled = walk(progress, should_stop)
         if self._pending_mean is not None:  # cancelled with a mean not rolled out yet: roll it out alone
-            self._consider_mean(self._pending_mean)
-            self._history[-1].current_cost, self._pending_mean = self._current, None
+            self._settle_pending_mean()
         z, c = self._best
         if not cfg.return_best_evaluated and self._mu_best is not None:  # the paper's decode(mu_best)
             z, c = self._mu_best, self._c_best
@@ -330,18 +331,23 @@ class DCubed:
     def _evaluate(self, z):
         """Roll out the B candidates (and a pending mean in the same batch, considered first, as it was
         predicted first); returns the best one (1, hands, 15, Z)."""
-        pending, self._pending_mean = self._pending_mean, None
-        batch = z if pending is None else torch.cat([z, pending])
-        costs = self.problem.evaluate(self.actions(batch))
+        pending = self._pending_mean
+        costs = self.problem.evaluate(self.actions(z if pending is None else torch.cat([z, pending])))
         if pending is not None:
-            self._consider_mean(pending, float(costs[-1]))
-            self._history[-1].current_cost, costs = self._current, costs[:-1]
+            self._settle_pending_mean(float(costs[-1]))
+            costs = costs[:-1]
         self._evaluations += len(costs)
         b = int(np.argmin(costs))
         self._batch_best, self._current = float(costs[b]), float("nan")
         if costs[b] < self._best[1]:
             self._best = (z[b][None].clone(), float(costs[b]))
         return z[b][None]
+
+    def _settle_pending_mean(self, cost: float | None = None):
+        """Consider the mean that waited for a batch (its cost, or rolled out alone) and put its cost in the
+        record of the evaluation that predicted it."""
+        self._consider_mean(self._pending_mean, cost)
+        self._history[-1].current_cost, self._pending_mean = self._current, None
 
     def _consider_mean(self, mu, cost: float | None = None) -> bool:
         """Roll out a predicted mean (unless its cost is given: rolled out in a batch); it becomes mu_best when

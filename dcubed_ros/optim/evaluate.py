@@ -22,7 +22,7 @@ import time
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -212,7 +212,7 @@ def key_of(row: dict, digests=None) -> RunKey:
     be of the current settings (it is, unless a later change re-marked it: see docs/eval/README.md)."""
     key = RunKey(*(row.get(f, "") for f in RunKey.__dataclass_fields__))
     if digests is not None and not key.settings:
-        key = RunKey(*(list(asdict(key).values())[:-1] + [digests(key.method, key.profile)]))
+        key = replace(key, settings=digests(key.method, key.profile))
     return key
 
 

@@ -314,8 +314,9 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
         d0 = score_problem.d0
         dT = float(score_problem.metric(final))
     finally:
-        for p in {id(p): p for p in (problem, score_problem, grad_problem) if p is not None}.values():
-            p.close()
+        for p in (problem, grad_problem, score_problem if score_problem is not problem else None):
+            if p is not None:
+                p.close()
     names, positions = joint_trajectory(req.task, req.profile, result.actions, base)
     return Plan(req, result.actions, names, positions, result.cost, d0, dT,
                 float(max(0.0, (d0 - dT) / max(d0, 1e-12))), result.evaluations,

@@ -85,6 +85,7 @@ class Simulator:
             raise ValueError(f"scene particles must be (N, 3) with N > 0, got {particles.shape}")
         self.N = len(particles)
         self.hands, self.mpm = build_hands_and_mpm(MPMBatch, scene, self.B, profile, sim_overrides)
+        self._active = self.B  # environments the MPM steps (MPMBatch.set_active)
         self.substeps, self.dt, self.n_grid = self.mpm.S, self.mpm.dt, self.mpm.n_grid
         self.steps_taken = 0
         self.reset()
@@ -149,7 +150,7 @@ class Simulator:
 
     def _activate(self, n: int):
         """Step environments 0 .. n - 1 only (the MPM's cost follows n; the hand rig is cheap numpy and keeps B)."""
-        if n != getattr(self, "_active", self.B):
+        if n != self._active:
             self.mpm.set_active(n)
             self._active = n
 
