@@ -6,7 +6,8 @@ normalised improvement of each variant is an A/B (rollouts are the unit of the b
 
 Variants: strided (the old sampler: K jumps between K of the 200 steps), full (all 200 steps, evaluations
 spread from step 199, the paper's start), samplesN (all 200 steps, the first evaluation of B clean samples,
-the best re-noised to step N); a variant may add `-bM` (B = M for it) and `-fill` (the rollouts K whole
+the best re-noised to step N), prior (no selection inside the reverse process: the budget's worth of clean
+LDM samples, the best returned -- what the guidance adds to plain sampling); a variant may add `-bM` (B = M for it) and `-fill` (the rollouts K whole
 evaluations leave over go to the first batch), e.g. samples100-b7-fill. Each prints one JSON line per run
 (and appends it to --out).
 """
@@ -31,10 +32,12 @@ def variant(name: str, samples: int) -> dict:
         out = {"schedule": "strided"}
     elif base == "full":
         out = {}
+    elif base == "prior":
+        out = {"start": "samples"}
     elif base.startswith("samples"):
         out = {"start": "samples", "restart_step": int(base[len("samples"):] or 100)}
     else:
-        raise ValueError(f"unknown variant {name!r} (strided, full or samplesN, then -bM, -fill)")
+        raise ValueError(f"unknown variant {name!r} (strided, full, samplesN or prior, then -bM, -fill)")
     out["samples"] = samples
     for extra in extras:
         if extra == "fill":
@@ -60,6 +63,9 @@ def main():
     skills = load_skills("quick", args.checkpoints)
     configs = {name: DCubedConfig(**variant(name, args.samples)).fit_budget(args.budget)
                for name in args.variants.split(",")}
+    for name, cfg in configs.items():
+        if name.split("-")[0] == "prior":  # one evaluation: the whole budget as clean samples
+            cfg.eval_steps, cfg.first_samples = 1, max(args.budget, cfg.samples)
     n_envs = max(max(c.samples + 1, c.first_batch()) for c in configs.values())  # B and a mean in one batch
     for cell in args.cells.split(","):
         task, goal = cell.split(":")

@@ -18,6 +18,8 @@ common:
     steps: 50000               # about the paper's 20 minutes of play (~50K data points)
     episode_steps: 1000        # the generator writes episodes of this length
     seed: 0
+    brisk_fraction: 0.0        # share of brisk episodes (play_data.BRISK: up to the action limit, steady pushes,
+                               # the wrist in +-0.25); measured at 0.4 and not shipped (docs/skills.md)
     holdout_fraction: 0.1      # the last 10% of episodes are held out of training (for checks and tests)
   vae:
     latent_dim: 16

@@ -5,7 +5,7 @@ import pytest
 from dcubed_ros.config import profile
 from dcubed_ros.hand import JOINT_NAMES, LOWER, UPPER, fingertip_positions
 from dcubed_ros.skills.mcap_import import McapImportError, import_mcap, write_joint_state_log
-from dcubed_ros.skills.play_data import PINCH, PlayData, generate, integrate_joints, pinch_gap
+from dcubed_ros.skills.play_data import PINCH, PlayData, generate, integrate_joints, is_brisk, pinch_gap
 from dcubed_ros.skills.settings import shipped_play_path, skills_profile
 from dcubed_ros.skills.train import load_play_data
 
@@ -76,6 +76,33 @@ def test_reproducible_from_seed():
     assert a.hash() == b.hash() and a.hash() != c.hash()
     longer = generate(4000, seed=5)
     np.testing.assert_array_equal(longer.actions[:3000], a.actions)  # episode e depends only on (seed, e)
+
+
+def test_brisk_play_moves_faster_and_further_and_is_spread_through_the_dataset():
+    """Brisk episodes move the fingers and the wrist at up to the action limit, often in steady pushes, and the
+    wrist further than calm ones; the share is spread evenly, so the held-out last episodes have both kinds;
+    the calm episodes of a mixed dataset are those of a calm one."""
+    assert [is_brisk(e, 0.4) for e in range(10)] == [False, False, True, False, True] * 2
+    assert sum(is_brisk(e, 0.4) for e in range(60)) == 24 and not any(is_brisk(e, 0.0) for e in range(60))
+    assert any(is_brisk(e, 0.4) for e in range(55, 60)) and not all(is_brisk(e, 0.4) for e in range(55, 60))
+    calm, mixed = generate(6000, seed=7), generate(6000, seed=7, brisk_fraction=0.5)
+    assert mixed.info["brisk_fraction"] == 0.5 and "brisk_fraction" not in calm.info
+    brisk = [e for e in range(6) if is_brisk(e, 0.5)]
+    for e in set(range(6)) - set(brisk):
+        np.testing.assert_array_equal(calm.episode(e), mixed.episode(e))
+    b = np.concatenate([mixed.episode(e) for e in brisk])
+    a = np.concatenate([calm.episode(e) for e in brisk])
+    assert np.all(np.abs(b) <= 1.0)
+    assert np.abs(b[:, :16]).max() > 0.88 > 0.85 > np.abs(a[:, :16]).max()     # fingers faster than calm (0.8)
+    assert np.percentile(np.abs(b[:, :16]), 99) > np.percentile(np.abs(a[:, :16]), 99) + 0.05
+    assert np.abs(b[:, 16:]).max() > 0.85 > 0.5 > np.abs(a[:, 16:]).max()      # the wrist too
+    for e in brisk:
+        travel = lambda x: np.abs(np.cumsum(x[:, 16:19], 0)).max()
+        assert travel(mixed.episode(e)) > 1.5 * travel(calm.episode(e))
+        speed = np.linalg.norm(mixed.episode(e)[:, 16:19], axis=1)    # steady pushes: constant speed for a while
+        assert ((np.abs(np.diff(speed)) < 1e-4) & (speed[1:] > 0.2)).sum() > 50
+        q = mixed.joints(e)                                             # and the joints stay inside their limits
+        assert np.all(q >= LOWER - 1e-9) and np.all(q <= UPPER + 1e-9)
 
 
 def test_windows_stay_inside_episodes_and_split():

@@ -34,7 +34,8 @@ def run_args(args) -> int:
     if args.action == "generate":
         d = cfg["data"]
         data = generate(steps=args.steps or d["steps"], seed=d["seed"] if args.seed is None else args.seed,
-                        episode_steps=args.episode_steps or d["episode_steps"], profile=args.profile)
+                        episode_steps=args.episode_steps or d["episode_steps"], profile=args.profile,
+                        brisk_fraction=d.get("brisk_fraction", 0.0) if args.brisk is None else args.brisk)
         path = data.save(args.out)
         print(f"wrote {path}")
     else:
@@ -53,6 +54,10 @@ def add_arguments(p: argparse.ArgumentParser):
     g.add_argument("--steps", type=int, default=0, help="env steps (default: skills.yaml data.steps)")
     g.add_argument("--seed", type=int, default=None, help="seed (default: skills.yaml data.seed)")
     g.add_argument("--episode-steps", type=int, default=0, help="episode length (default: skills.yaml)")
+    g.add_argument("--brisk", type=float, default=None, metavar="FRACTION",
+                   help="share of brisk episodes: the wrist sweeps the whole workspace and the fingers close and "
+                        "open at up to the action limit (play_data.BRISK; the others: CALM); default: skills.yaml "
+                        "data.brisk_fraction")
     i = sub.add_parser("info", help="steps, episodes, sha256, provenance and motion statistics of a dataset")
     i.add_argument("file", nargs="?", help="a play .npz (default: the shipped one)")
     for q in (g, i):

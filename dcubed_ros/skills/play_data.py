@@ -10,7 +10,10 @@ closing the hand, moving single fingers, pinching, moving and flexing the wrist 
   under the action limit), sometimes starting before the previous one ends (overlapping submovements),
   with pauses between;
 * the wrist (the hand's base) independently moves and turns between targets in a box around where the
-  episode started, or rests.
+  episode started, or rests;
+* optionally (`brisk_fraction`, off in the shipped data) a share of brisk episodes (`BRISK`): fingers and
+  wrist at up to the action limit, often in steady constant-velocity pushes, the wrist through a box twice
+  as wide. Measured and not shipped: it plans worse on Flip (docs/skills.md).
 
 Everything is stored as actions in the contract of DESIGN.md: per step 22 numbers in [-1, 1], 16 joint
 deltas in units of `joint_delta_rad` and 6 base deltas in units of `base_translation` and
@@ -207,31 +210,49 @@ def _min_jerk(tau: np.ndarray) -> np.ndarray:
 PEAK = 1.875  # peak speed of a minimum-jerk move = PEAK * distance / duration
 
 
+def _steady(tau: np.ndarray, ramp: float) -> np.ndarray:
+    """Position profile of a steady move: speed ramps up linearly over `ramp` of the move, holds, ramps
+    down (a push at constant velocity); peak speed = distance / duration / (1 - ramp)."""
+    tau = np.clip(tau, 0.0, 1.0)
+    up, down = tau ** 2 / (2 * ramp), (1 - ramp) - (1 - tau) ** 2 / (2 * ramp)
+    return np.where(tau < ramp, up, np.where(tau > 1 - ramp, down, tau - ramp / 2)) / (1 - ramp)
+
+
+STEADY_RAMP = 0.15  # share of a steady move spent speeding up (and as much slowing down)
+
+
 def _superpose(n_steps: int, start: np.ndarray, moves: list) -> np.ndarray:
-    """Sum of minimum-jerk submovements: moves = [(t0, duration, displacement)] -> (n_steps, D)."""
+    """Sum of submovements: moves = [(t0, duration, displacement, steady)] -> (n_steps, D); a move is
+    minimum-jerk, or a steady push when `steady`."""
     out = np.broadcast_to(start, (n_steps, len(start))).copy()
     t = np.arange(n_steps, dtype=np.float64)
-    for t0, dur, disp in moves:
-        out += _min_jerk((t - t0) / dur)[:, None] * disp[None]
+    for t0, dur, disp, steady in moves:
+        tau = (t - t0) / dur
+        out += (_steady(tau, STEADY_RAMP) if steady else _min_jerk(tau))[:, None] * disp[None]
     return out
 
 
-def _plan(rng, n_steps, start, choose_target, speed, min_dur, hold, overlap, scale=None):
+def _plan(rng, n_steps, start, choose_target, speed, min_dur, hold, overlap, scale=None, steady=0.0):
     """Submovements from target to target until n_steps are covered.
 
-    speed: peak speed per step (per coordinate, in the coordinate's own units, after `scale`); a move
-    takes at least PEAK * max|displacement / scale| / speed steps, stretched by a random factor.
+    speed: peak speed per step (per coordinate, in the coordinate's own units, after `scale`), or a
+    (low, high) range each move draws its own from; a move takes at least peak factor * max|displacement /
+    scale| / speed steps, stretched by a random factor. steady: the share of moves that are steady pushes
+    (constant velocity between short ramps) instead of minimum-jerk.
     """
     scale = np.ones(len(start)) if scale is None else scale
     moves, t, current = [], 0.0, np.array(start, float)
     while t < n_steps:
         target = choose_target(rng, current)
         disp = target - current
-        need = PEAK * np.max(np.abs(disp) / scale) / speed
-        dur = max(min_dur, need) * rng.uniform(1.0, 1.8)
-        moves.append((t, dur, disp))
+        v = rng.uniform(*speed) if isinstance(speed, tuple) else speed
+        is_steady = steady > 0 and rng.random() < steady
+        peak = 1.0 / (1.0 - STEADY_RAMP) if is_steady else PEAK
+        need = peak * np.max(np.abs(disp) / scale) / v
+        dur = max(min_dur, need) * (1.0 if is_steady else rng.uniform(1.0, 1.8))
+        moves.append((t, dur, disp, is_steady))
         current = target
-        if rng.random() < overlap:          # the next move starts before this one ends
+        if rng.random() < overlap and not is_steady:   # the next move starts before this one ends
             t += dur * rng.uniform(0.7, 0.95)
         else:
             t += dur + (rng.integers(hold[0], hold[1]) if rng.random() < 0.6 else 0)
@@ -282,9 +303,9 @@ def _finger_target(rng, q: np.ndarray) -> np.ndarray:
     return np.clip(target, lo, hi)
 
 
-def _wrist_target_fn(box: float, turn: float):
+def _wrist_target_fn(box: float, turn: float, rest: float = 0.35):
     def choose(rng, x):
-        if rng.random() < 0.35:             # rest where it is
+        if rng.random() < rest:             # rest where it is
             return x.copy()
         target = x.copy()
         if rng.random() < 0.7:
@@ -295,20 +316,49 @@ def _wrist_target_fn(box: float, turn: float):
     return choose
 
 
+@dataclass(frozen=True)
+class PlayStyle:
+    """How an episode moves. Fingers: peak speed (a fraction of the action limit, or a range each move draws
+    from) and the share of steady pushes. Wrist: targets in a box of +-box (sim units) and +-turn (rad) around
+    the episode's start, its peak speed and share of steady pushes, how often it rests, and its shortest move
+    and pause range (steps)."""
+    finger_speed: float | tuple = 0.8
+    finger_steady: float = 0.0
+    box: float = 0.12
+    turn: float = 0.5
+    speed: float | tuple = 0.5
+    steady: float = 0.0
+    rest: float = 0.35
+    min_dur: int = 15
+    hold: tuple = (10, 60)
+
+
+CALM = PlayStyle()
+# Brisk play: the wrist sweeps the whole reachable workspace and the fingers close and open at up to the
+# action limit, often in steady pushes (towards and away from a surface, across it; a whole-hand squeeze)
+# with short pauses -- what a person does when they knead or grab something rather than wave a hand in place.
+BRISK = PlayStyle(finger_speed=(0.5, 1.0), finger_steady=0.5, box=0.25, turn=0.8, speed=(0.3, 1.0), steady=0.5,
+                  rest=0.25, min_dur=6, hold=(3, 30))
+
+
 def generate_episode(rng, n_steps: int, joint_delta: float, base_translation: float, base_rotation: float,
-                     box: float = 0.12, turn: float = 0.5):
-    """One episode: (actions (n_steps, 22) in [-1, 1], start pose (16,))."""
+                     box: float = 0.12, turn: float = 0.5, style: PlayStyle | None = None):
+    """One episode: (actions (n_steps, 22) in [-1, 1], start pose (16,)). `style` replaces box and turn
+    with a whole PlayStyle."""
+    style = style or PlayStyle(box=box, turn=turn)
     q_start = np.clip(RELAXED * rng.uniform(0.0, 1.5) + rng.normal(0, 0.05, NUM_JOINTS), LOWER + MARGIN,
                       UPPER - MARGIN)
-    finger_speed = 0.8 * joint_delta        # peak joint speed: 80% of the action limit
-    q = _plan(rng, n_steps + 1, q_start, _finger_target, finger_speed, min_dur=8, hold=(3, 30), overlap=0.3)
+    speed = style.finger_speed    # peak joint speed, a fraction of the action limit (calm: 80%)
+    speed = tuple(joint_delta * v for v in speed) if isinstance(speed, tuple) else joint_delta * speed
+    q = _plan(rng, n_steps + 1, q_start, _finger_target, speed, min_dur=8, hold=(3, 30), overlap=0.3,
+              steady=style.finger_steady)
     q = np.clip(q, LOWER, UPPER)
     joint_actions, _ = track_joints(q, joint_delta)
 
     # wrist: position (3) and rotation vector (3) relative to the episode's start pose
     scale = np.array([base_translation] * 3 + [base_rotation] * 3)
-    x = _plan(rng, n_steps + 1, np.zeros(6), _wrist_target_fn(box, turn), 0.5, min_dur=15, hold=(10, 60),
-              overlap=0.2, scale=scale)
+    x = _plan(rng, n_steps + 1, np.zeros(6), _wrist_target_fn(style.box, style.turn, style.rest), style.speed,
+              min_dur=style.min_dur, hold=style.hold, overlap=0.2, scale=scale, steady=style.steady)
     trans = np.diff(x[:, :3], axis=0) / base_translation
     R = axis_angle_to_matrix(x[:, 3:])
     rot = matrix_to_axis_angle(R[1:] @ np.swapaxes(R[:-1], -1, -2)) / base_rotation   # world-frame step rotation
@@ -316,20 +366,31 @@ def generate_episode(rng, n_steps: int, joint_delta: float, base_translation: fl
     return np.clip(actions, -1.0, 1.0).astype(np.float32), q[0]
 
 
-def generate(steps: int = 50000, seed: int = 0, episode_steps: int = 1000, profile: str = "quick") -> PlayData:
+def is_brisk(e: int, brisk_fraction: float) -> bool:
+    """Whether episode e is brisk play: the share `brisk_fraction` of episodes, spread evenly through
+    the dataset (so the held-out last episodes have both kinds)."""
+    return int((e + 1) * brisk_fraction + 1e-9) > int(e * brisk_fraction + 1e-9)
+
+
+def generate(steps: int = 50000, seed: int = 0, episode_steps: int = 1000, profile: str = "quick",
+             brisk_fraction: float = 0.0) -> PlayData:
     """Synthetic play data: ceil(steps / episode_steps) episodes, reproducible from `seed` (episode e draws
-    from the generator seeded (seed, e), so a longer dataset extends a shorter one)."""
+    from the generator seeded (seed, e), so a longer dataset extends a shorter one). `brisk_fraction` of
+    the episodes move as BRISK, the others as CALM."""
     act = sim_profile(profile)["action"]
     n_ep = max(1, int(np.ceil(steps / episode_steps)))
     lengths = [episode_steps] * (n_ep - 1) + [steps - episode_steps * (n_ep - 1)]
     acts, q0 = [], []
     for e, n in enumerate(lengths):
         a, q = generate_episode(np.random.default_rng([seed, e]), n, act["joint_delta_rad"],
-                                act["base_translation"], act["base_rotation_rad"])
+                                act["base_translation"], act["base_rotation_rad"],
+                                style=BRISK if is_brisk(e, brisk_fraction) else CALM)
         acts.append(a)
         q0.append(q)
     starts = np.concatenate([[0], np.cumsum(lengths)])
     info = {"source": "synthetic", "seed": seed, "steps": steps, "episode_steps": episode_steps,
             "joint_delta_rad": act["joint_delta_rad"], "base_translation": act["base_translation"],
             "base_rotation_rad": act["base_rotation_rad"], "generator": "play_data.generate"}
+    if brisk_fraction:
+        info["brisk_fraction"] = brisk_fraction
     return PlayData(np.concatenate(acts), starts, np.array(q0), info)
