@@ -7,9 +7,10 @@ normalised improvement of each variant is an A/B (rollouts are the unit of the b
 Variants: strided (the old sampler: K jumps between K of the 200 steps), full (all 200 steps, evaluations
 spread from step 199, the paper's start), samplesN (all 200 steps, the first evaluation of B clean samples,
 the best re-noised to step N), prior (no selection inside the reverse process: the budget's worth of clean
-LDM samples, the best returned -- what the guidance adds to plain sampling); a variant may add `-bM` (B = M for it) and `-fill` (the rollouts K whole
-evaluations leave over go to the first batch), e.g. samples100-b7-fill. Each prints one JSON line per run
-(and appends it to --out).
+LDM samples, the best returned -- what the guidance adds to plain sampling); a variant may add `-bM` (B = M
+for it), `-fill` (the rollouts K whole evaluations leave over go to the first batch) and `-x0` (evaluations at
+steps > 0 roll out the candidates' predicted clean latents), e.g. samples100-b7-fill-x0. Each prints one JSON
+line per run (and appends it to --out).
 """
 from __future__ import annotations
 
@@ -42,10 +43,12 @@ def variant(name: str, samples: int) -> dict:
     for extra in extras:
         if extra == "fill":
             out["fill_budget"] = True
+        elif extra == "x0":
+            out["score"] = "x0"
         elif extra.startswith("b") and extra[1:].isdigit():
             out["samples"] = int(extra[1:])
         else:
-            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM or fill)")
+            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill or x0)")
     return out
 
 

@@ -227,6 +227,31 @@ def test_the_mean_rolls_out_with_the_next_batch_and_changes_nothing():
     assert np.isfinite(stopped.history[-1].current_cost)
 
 
+def test_scoring_the_clean_prediction_rolls_out_x0_of_each_candidate_and_of_the_mean():
+    """score: x0 -- an evaluation at a step i > 0 rolls out the decoded clean prediction x0(z_i) of each
+    candidate (and of the predicted mean, x0(mu_i) at i - 1), spends the same rollouts as the paper's scoring,
+    and returns the best trajectory it rolled out."""
+    skills = load_skills("quick")
+    cfg = DCubedConfig(samples=3, eval_steps=3, seed=4, start="samples", restart_step=60, score="x0")
+    toy = CountingToy(4)
+    planner = DCubed(skills, toy, None, cfg)
+    cleaned, clean = [], planner._clean
+    planner._clean = lambda z, i: cleaned.append((i, clean(z, i))) or cleaned[-1][1]
+    res = planner.run()
+    assert [i for i, _ in cleaned] == [60, 59]  # the candidates at step 60, then their best's mean at 59
+    decoded = lambda z: skills.decode(z.reshape(-1, *z.shape[2:])).numpy()
+    np.testing.assert_allclose(toy.seen[1], decoded(cleaned[0][1]), atol=1e-5)      # B candidates, step 60
+    np.testing.assert_allclose(toy.seen[2][-1], decoded(cleaned[1][1])[0], atol=1e-5)  # the mean, with step 0's
+    assert res.evaluations == cfg.budget() == DCubedConfig(samples=3, eval_steps=3, start="samples").budget()
+    rolled = np.concatenate(toy.seen)
+    costs = np.abs(rolled).mean(axis=(1, 2))
+    assert res.cost == pytest.approx(costs.min()) and np.allclose(res.actions, rolled[costs.argmin()], atol=1e-5)
+    with pytest.raises(ValueError, match="score"):
+        DCubedConfig(score="noisier")
+    with pytest.raises(ValueError, match="strided"):
+        DCubedConfig(schedule="strided", score="x0")
+
+
 def test_the_strided_sampler_stays_for_the_ablation():
     skills = load_skills("quick")
     cfg = DCubedConfig(samples=2, eval_steps=3, seed=1, schedule="strided")

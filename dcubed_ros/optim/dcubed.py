@@ -31,6 +31,11 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   (at 30 with B = 8: K = 3 spends 25) go to the first batch (13 clean samples), so D-Cubed spends the
   budget the baselines spend.
 
+* `score: x0` (off by default; measured in docs/eval/README.md) -- an evaluation at a step i > 0 rolls out
+  each candidate's clean prediction x0(z_i) (and the mean's) instead of the noisy latents themselves: the
+  selection then compares the trajectories the samples are heading for, and every rollout is a plan that
+  can be returned.
+
 `schedule: strided` keeps the old sampler for the ablation: K Gaussian jumps between K of the N steps (DDPM
 respacing), which at small K collapses the LDM's samples towards the mean (latent RMS 0.27 at K = 3 against
 0.84 for all 200 steps).
@@ -47,6 +52,7 @@ from .latents import latents_to_actions, latents_to_actions_torch
 
 SCHEDULES = ("full", "strided")
 STARTS = ("noise", "samples")
+SCORES = ("noisy", "x0")
 
 
 @dataclass
@@ -56,6 +62,9 @@ class DCubedConfig:
     schedule: str = "full"  # full: all N steps, K evaluated; strided: K jumps (the old sampler, for the ablation)
     start: str = "noise"  # noise: evaluations spread from N-1 to 0 (the paper); samples: see the module doc
     restart_step: int = 100  # start: samples -- the diffusion step the best first sample is re-noised to
+    # what an evaluation at a step i > 0 rolls out: each candidate's latents as they are (noisy: the paper) or
+    # the LDM's prediction of their clean latents, x0(z_i) (a clean trajectory near where the sample is going)
+    score: str = "noisy"
     first_samples: int = 0  # start: samples -- candidates of the first evaluation; 0 = B
     fill_budget: bool = False  # fit_budget gives the first evaluation what K evaluations of B leave over
     default_budget: int = 0  # rollouts of a request that names none; 0 = what eval_steps evaluations take
@@ -90,6 +99,10 @@ class DCubedConfig:
                              f"(0, or {self.samples} or more; got {self.first_samples})")
         if self.schedule == "strided" and self.start != "noise":
             raise ValueError("dcubed: the strided schedule starts from noise (start: noise)")
+        if self.score not in SCORES:
+            raise ValueError(f"dcubed: unknown score {self.score!r} (one of {', '.join(SCORES)})")
+        if self.schedule == "strided" and self.score != "noisy":
+            raise ValueError("dcubed: the strided schedule scores the latents as they are (score: noisy)")
 
     def guided(self, k: int, total: int) -> bool:
         """Whether evaluation k of `total` (1-based) guides the samples of the next step."""
@@ -319,20 +332,25 @@ class DCubed:
             if self._batch_best < self._c_best or not self.cfg.select:
                 self._mu_best, self._c_best = z_best, self._batch_best
             return z_best, 0.0
-        z_best = self._evaluate(z)
+        x0 = self.cfg.score == "x0"
+        z_best = self._evaluate(z, self._clean(z, i) if x0 else None)
         mu, var, _ = self.skills.posterior(self._flat(z_best), i, self.cfg.clip_x0)
         mu = self._unflat(mu)
+        if x0:  # the mean is scored (and may be returned) as its clean prediction too
+            mu = self._clean(mu, i - 1)
         if self.mean_problem is self.problem and self.problem.n_envs > self.cfg.samples:
             self._pending_mean = mu  # rolled out with the next batch (_evaluate)
         else:
             self._consider_mean(mu)
         return mu, var[0].sqrt()
 
-    def _evaluate(self, z):
-        """Roll out the B candidates (and a pending mean in the same batch, considered first, as it was
-        predicted first); returns the best one (1, hands, 15, Z)."""
+    def _evaluate(self, z, scored=None):
+        """Roll out the B candidates -- their latents `scored` when given (score: x0), else z -- and a pending
+        mean in the same batch, considered first, as it was predicted first; returns the best one's z
+        (1, hands, 15, Z). What is kept as the best evaluated is what was rolled out."""
         pending = self._pending_mean
-        costs = self.problem.evaluate(self.actions(z if pending is None else torch.cat([z, pending])))
+        scored = z if scored is None else scored
+        costs = self.problem.evaluate(self.actions(scored if pending is None else torch.cat([scored, pending])))
         if pending is not None:
             self._settle_pending_mean(float(costs[-1]))
             costs = costs[:-1]
@@ -340,7 +358,7 @@ class DCubed:
         b = int(np.argmin(costs))
         self._batch_best, self._current = float(costs[b]), float("nan")
         if costs[b] < self._best[1]:
-            self._best = (z[b][None].clone(), float(costs[b]))
+            self._best = (scored[b][None].clone(), float(costs[b]))
         return z[b][None]
 
     def _settle_pending_mean(self, cost: float | None = None):
@@ -378,9 +396,9 @@ class DCubed:
         shape = self._shape if n is None else (n,) + self._shape[1:]
         return torch.randn(shape, generator=self._gen if gen is None else gen, device=self.skills.device)
 
-    def _mean(self, z, i):
-        mu, _, _ = self.skills.posterior(self._flat(z), i, self.cfg.clip_x0)
-        return self._unflat(mu)
+    def _clean(self, z, i):
+        """The LDM's prediction of the clean latents of z at step i."""
+        return self._unflat(self.skills.ldm.predict_x0(self._flat(z), i, self.cfg.clip_x0))
 
     def _ancestral(self, z, i, extra_gen=None):
         """One step of the LDM's ancestral sampling, z_i -> z_{i-1}, for every sample (the noise of samples
