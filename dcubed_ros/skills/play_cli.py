@@ -35,7 +35,7 @@ def run_args(args) -> int:
         d = cfg["data"]
         data = generate(steps=args.steps or d["steps"], seed=d["seed"] if args.seed is None else args.seed,
                         episode_steps=args.episode_steps or d["episode_steps"], profile=args.profile,
-                        brisk_fraction=d.get("brisk_fraction", 0.0) if args.brisk is None else args.brisk)
+                        brisk_fraction=d["brisk_fraction"] if args.brisk is None else args.brisk)
         path = data.save(args.out)
         print(f"wrote {path}")
     else:

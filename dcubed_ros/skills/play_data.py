@@ -303,15 +303,15 @@ def _finger_target(rng, q: np.ndarray) -> np.ndarray:
     return np.clip(target, lo, hi)
 
 
-def _wrist_target_fn(box: float, turn: float, rest: float = 0.35):
+def _wrist_target_fn(style: PlayStyle):
     def choose(rng, x):
-        if rng.random() < rest:             # rest where it is
+        if rng.random() < style.rest:       # rest where it is
             return x.copy()
         target = x.copy()
         if rng.random() < 0.7:
-            target[:3] = rng.uniform(-box, box, 3)
+            target[:3] = rng.uniform(-style.box, style.box, 3)
         if rng.random() < 0.7:              # flex/extend, deviate, roll
-            target[3:] = rng.uniform(-turn, turn, 3) * np.array([1.0, 0.6, 1.0])
+            target[3:] = rng.uniform(-style.turn, style.turn, 3) * np.array([1.0, 0.6, 1.0])
         return target
     return choose
 
@@ -342,10 +342,8 @@ BRISK = PlayStyle(finger_speed=(0.5, 1.0), finger_steady=0.5, box=0.25, turn=0.8
 
 
 def generate_episode(rng, n_steps: int, joint_delta: float, base_translation: float, base_rotation: float,
-                     box: float = 0.12, turn: float = 0.5, style: PlayStyle | None = None):
-    """One episode: (actions (n_steps, 22) in [-1, 1], start pose (16,)). `style` replaces box and turn
-    with a whole PlayStyle."""
-    style = style or PlayStyle(box=box, turn=turn)
+                     style: PlayStyle = CALM):
+    """One episode in `style`: (actions (n_steps, 22) in [-1, 1], start pose (16,))."""
     q_start = np.clip(RELAXED * rng.uniform(0.0, 1.5) + rng.normal(0, 0.05, NUM_JOINTS), LOWER + MARGIN,
                       UPPER - MARGIN)
     speed = style.finger_speed    # peak joint speed, a fraction of the action limit (calm: 80%)
@@ -357,7 +355,7 @@ def generate_episode(rng, n_steps: int, joint_delta: float, base_translation: fl
 
     # wrist: position (3) and rotation vector (3) relative to the episode's start pose
     scale = np.array([base_translation] * 3 + [base_rotation] * 3)
-    x = _plan(rng, n_steps + 1, np.zeros(6), _wrist_target_fn(style.box, style.turn, style.rest), style.speed,
+    x = _plan(rng, n_steps + 1, np.zeros(6), _wrist_target_fn(style), style.speed,
               min_dur=style.min_dur, hold=style.hold, overlap=0.2, scale=scale, steady=style.steady)
     trans = np.diff(x[:, :3], axis=0) / base_translation
     R = axis_angle_to_matrix(x[:, 3:])
