@@ -206,6 +206,23 @@ def plain_first(skills):
     return skills.decode(skills.sample(3, torch.Generator().manual_seed(4))).numpy()
 
 
+def test_the_first_batch_can_mix_in_the_vae_prior():
+    """first_iid: the last candidates of the first batch are iid N(0, I) skill latents (the VAE's prior, from a
+    generator of their own) in place of LDM samples; the others are the LDM samples a run without them draws,
+    and the budget is the same."""
+    skills = load_skills("quick")
+    mixed = DCubedConfig(samples=3, seed=4, start="samples", fill_budget=True, first_iid=2).fit_budget(12)
+    toy = CountingToy(5)
+    res = DCubed(skills, toy, None, mixed).run()
+    assert [len(a) for a in toy.seen] == [5, 3, 4] and res.evaluations == 12
+    np.testing.assert_allclose(toy.seen[0][:3], plain_first(skills), atol=1e-5)
+    iid = torch.randn((2, 1, skills.n_latents, skills.latent_dim), generator=torch.Generator().manual_seed(4 + 2 ** 33))
+    np.testing.assert_allclose(toy.seen[0][3:], skills.decode(iid.reshape(-1, *iid.shape[2:])).numpy(), atol=1e-5)
+    assert DCubedConfig(samples=3, start="samples", first_iid=9).first_iid_count() == 3  # at most the whole batch
+    with pytest.raises(ValueError, match="first_iid"):
+        DCubedConfig(first_iid=2)  # the paper's start has no first batch of clean samples
+
+
 def test_the_mean_rolls_out_with_the_next_batch_and_changes_nothing():
     """Where the problem has room for B + 1, each predicted mean is rolled out with the next step's candidates
     instead of alone: the same trajectory, cost, rollouts and per-step record as a run with a mean problem of

@@ -31,6 +31,10 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   (at 30 with B = 8: K = 3 spends 25) go to the first batch (13 clean samples), so D-Cubed spends the
   budget the baselines spend.
 
+* `first_iid` (with start: samples) -- that many of the first batch's candidates are iid N(0, I) skill
+  latents, the VAE's prior (skill-MPPI's samples), instead of the LDM's: motions the LDM prior rarely makes
+  (Bun's squeezes) get a chance in the first evaluation.
+
 * `score: x0` (off by default; measured in docs/eval/README.md) -- an evaluation at a step i > 0 rolls out
   each candidate's clean prediction x0(z_i) (and the mean's) instead of the noisy latents themselves: the
   selection then compares the trajectories the samples are heading for, and every rollout is a plan that
@@ -66,6 +70,9 @@ class DCubedConfig:
     # the LDM's prediction of their clean latents, x0(z_i) (a clean trajectory near where the sample is going)
     score: str = "noisy"
     first_samples: int = 0  # start: samples -- candidates of the first evaluation; 0 = B
+    # start: samples -- of the first evaluation's candidates, this many (the last ones) are iid N(0, I) skill
+    # latents, the VAE's prior in normalised units (what skill-MPPI samples), instead of LDM samples
+    first_iid: int = 0
     fill_budget: bool = False  # fit_budget gives the first evaluation what K evaluations of B leave over
     default_budget: int = 0  # rollouts of a request that names none; 0 = what eval_steps evaluations take
     clip_x0: float | None = 3.0  # clamp predicted clean latents (normalised units)
@@ -97,6 +104,10 @@ class DCubedConfig:
         if 0 < self.first_samples < self.samples:
             raise ValueError(f"dcubed: first_samples adds to the B = {self.samples} samples of the first batch "
                              f"(0, or {self.samples} or more; got {self.first_samples})")
+        if self.first_iid and self.start != "samples":
+            raise ValueError("dcubed: first_iid is part of the first batch of start: samples")
+        if self.first_iid < 0:
+            raise ValueError(f"dcubed: first_iid must be >= 0 (got {self.first_iid})")
         if self.schedule == "strided" and self.start != "noise":
             raise ValueError("dcubed: the strided schedule starts from noise (start: noise)")
         if self.score not in SCORES:
@@ -120,6 +131,10 @@ class DCubedConfig:
         guided = sum(self.guided(k, total) for k in range(1, total + 1))
         first_extra = self.first_batch() - self.samples if total else 0
         return total * (self.samples + 1) - at_zero + guided * self.gradient_cost + first_extra
+
+    def first_iid_count(self) -> int:
+        """The first batch's iid prior latents: first_iid, at most the whole first batch."""
+        return min(self.first_iid, self.first_batch())
 
     def steps_for_budget(self, budget: int) -> int:
         """The most evaluations whose rollouts fit the budget (at least 1)."""
@@ -262,6 +277,10 @@ class DCubed:
                 z = torch.cat([z, self._noise(extra, extra_gen)])
             for i in range(top, -1, -1):
                 z = self._ancestral(z, i, extra_gen)
+            n_iid = cfg.first_iid_count()
+            if n_iid:  # the last n_iid candidates are the VAE prior's instead (their own generator again)
+                iid_gen = torch.Generator(device=sk.device).manual_seed(cfg.seed + 2 ** 33)
+                z[len(z) - n_iid:] = self._noise(n_iid, iid_gen)
             taus = [0] + evaluation_steps(sk.n_steps, cfg.eval_steps - 1, cfg.restart_step)
             taus = taus[:cfg.eval_steps]
             self._evaluate(z)
