@@ -96,11 +96,21 @@ def test_table_keeps_budgets_and_sample_counts_apart():
     rows = [_row("dcubed", "flip", 0, 0.2), _row("dcubed", "flip", 1, 0.4), _row("dcubed", "flip", 0, 0.9, samples=4),
             _row("mppi", "flip", 0, 0.1), _row("dcubed", "flip", 0, 0.7, budget=90)]
     md = table(rows)
-    b30, b90 = md.split("quick profile, budget 90 rollouts:")
+    b30, b90 = md.split("The paper's figures")[0].split("quick profile, budget 90 rollouts:")
     assert "quick profile, budget 30 rollouts:" in b30
     assert "| dcubed (samples default) | 0.300 ± 0.100 (n=2) |" in b30 and "| dcubed (samples 4) | 0.900" in b30
     assert "| mppi | 0.100" in b30 and "| dcubed | 0.700 ± 0.000 (n=1) |" in b90 and "mppi" not in b90
 
+
+
+def test_table_gives_the_papers_figures_beside_ours_on_the_tasks_it_shows():
+    """The paper's Table 1 (shipped as data) is printed under our blocks, on the tasks our rows cover."""
+    md = table([_row("dcubed", "flip", 0, 0.2), _row("mppi", "rope", 0, 0.1)])
+    ours, paper = md.split("The paper's figures")
+    assert "| dcubed | " in ours and "(paper)" not in ours
+    assert "| method | Rope | Flip |" in paper
+    assert "| dcubed (paper) | 0.741 ± 0.031 | 0.909 ± 0.025 |" in paper
+    assert "| diffusion_es (paper) | 0.192 ± 0.059 | 0.678 ± 0.032 |" in paper
 
 # --- the report ------------------------------------------------------------------------------------------
 

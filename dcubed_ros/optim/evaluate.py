@@ -416,6 +416,7 @@ def table(rows: list[dict]) -> str:
                 cells.append(f"{np.mean(v):.0f}" if v else "–")
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
         lines.append("")
+    lines += paper_table(tasks)
     lines.append("Normalised improvement max(0, (d0 - dT) / d0) of the Sinkhorn metric (p = 1, blur 1e-4), mean ± std "
                  "over goals x seeds; samples: each method's profile default unless the row says otherwise. A "
                  "budget is simulator compute in plain rollouts (a gradient rollout is charged its measured cost); "
@@ -425,6 +426,24 @@ def table(rows: list[dict]) -> str:
                      "alone scores, the floor every method has to beat.")
         lines += relative_to_holding_still(rows, "wrap")
     return "\n".join(lines) + "\n"
+
+
+def paper_table(tasks) -> list[str]:
+    """Markdown lines: the paper's Table 1 (dcubed_ros/data/paper_table1.yaml) on `tasks`, to read beside ours --
+    its simulator, goals and budget, not ours."""
+    import yaml
+
+    paper = yaml.safe_load((Path(__file__).resolve().parents[1] / "data" / "paper_table1.yaml").read_text())
+    cols = [paper["tasks"].index(t) for t in tasks if t in paper["tasks"]]
+    if not cols:
+        return []
+    lines = [f"The paper's figures ({paper['source']}: mean ± std over 3 seeds, on DexDeform's simulator, goals and "
+             "budget, not ours; Grad TrajOpt and PPO from DexDeform):", "",
+             "| method | " + " | ".join(paper["tasks"][c].capitalize() for c in cols) + " |", "|---|" + "---|" * len(cols)]
+    for method, figures in paper["methods"].items():
+        lines.append(f"| {method} (paper) | " + " | ".join(f"{figures[c][0]:.3f} ± {figures[c][1]:.3f}" for c in cols)
+                     + " |")
+    return lines + [""]
 
 
 def relative_to_holding_still(rows: list[dict], task: str) -> list[str]:
