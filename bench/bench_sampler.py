@@ -10,7 +10,8 @@ the best re-noised to step N), prior (no selection inside the reverse process: t
 LDM samples, the best returned -- what the guidance adds to plain sampling); a variant may add `-bM` (B = M
 for it), `-fill` (the rollouts K whole evaluations leave over go to the first batch) and `-x0` (evaluations at
 steps > 0 roll out the candidates' predicted clean latents) and `-iidN` (N of the first batch are iid N(0, I)
-skill latents, the VAE's prior, instead of LDM samples), e.g. samples100-b7-fill-x0. Each prints one JSON
+skill latents, the VAE's prior, instead of LDM samples) and `-shareP` (with -fill: the first batch takes at least
+P% of the budget, K fewer evaluations), e.g. samples100-b7-fill-x0. Each prints one JSON
 line per run (and appends it to --out).
 """
 from __future__ import annotations
@@ -46,12 +47,14 @@ def variant(name: str, samples: int) -> dict:
             out["fill_budget"] = True
         elif extra == "x0":
             out["score"] = "x0"
+        elif extra.startswith("share") and extra[5:].isdigit():
+            out["first_share"] = int(extra[5:]) / 100
         elif extra.startswith("iid") and extra[3:].isdigit():
             out["first_iid"] = int(extra[3:])
         elif extra.startswith("b") and extra[1:].isdigit():
             out["samples"] = int(extra[1:])
         else:
-            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, x0 or iidN)")
+            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0 or iidN)")
     return out
 
 

@@ -181,6 +181,13 @@ def test_the_first_evaluation_can_be_clean_samples():
     np.testing.assert_allclose(losing.seen[0][:3], plain_first(skills), atol=1e-5)
     np.testing.assert_allclose(again.actions, plain.actions, atol=1e-4)
     assert again.evaluations == 12 and plain.evaluations == 10
+    # first_share: the first batch takes at least that share of the budget, fewer evaluations the rest
+    shared = DCubedConfig(samples=3, seed=4, start="samples", fill_budget=True, first_share=0.5).fit_budget(12)
+    assert (shared.eval_steps, shared.first_batch(), shared.budget()) == (2, 9, 12)  # 9 first, then B at step 0
+    toy = CountingToy(9)
+    assert [len(a) for a in (DCubed(skills, toy, None, shared).run(), toy)[1].seen] == [9, 3]
+    with pytest.raises(ValueError, match="first_share"):
+        DCubedConfig(start="samples", first_share=0.3)  # a share of the budget is a way of filling it
     with pytest.raises(ValueError, match="start"):
         DCubedConfig(start="later")
     with pytest.raises(ValueError, match="first_samples adds to the B = 3"):  # a smaller first batch was ignored

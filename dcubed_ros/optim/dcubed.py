@@ -35,6 +35,10 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   latents, the VAE's prior (skill-MPPI's samples), instead of the LDM's: motions the LDM prior rarely makes
   (Bun's squeezes) get a chance in the first evaluation.
 
+  With `first_share` the first batch takes at least that share of the budget and K shrinks to fit the rest:
+  at 30 rollouts it changes nothing (13 is already over a third), at 90 a third gives 37 + 6 evaluations
+  where the plain fill gives 10 + 10.
+
 * `score: x0` (off by default; measured in docs/eval/README.md) -- an evaluation at a step i > 0 rolls out
   each candidate's clean prediction x0(z_i) (and the mean's) instead of the noisy latents themselves: the
   selection then compares the trajectories the samples are heading for, and every rollout is a plan that
@@ -74,6 +78,9 @@ class DCubedConfig:
     # latents, the VAE's prior in normalised units (what skill-MPPI samples), instead of LDM samples
     first_iid: int = 0
     fill_budget: bool = False  # fit_budget gives the first evaluation what K evaluations of B leave over
+    # fill_budget -- the first evaluation's least share of a budget (fit_budget); K evaluations of B take what is
+    # left, and what they leave goes to the first batch too. 0: K as many as fit, the first batch what remains
+    first_share: float = 0.0
     default_budget: int = 0  # rollouts of a request that names none; 0 = what eval_steps evaluations take
     clip_x0: float | None = 3.0  # clamp predicted clean latents (normalised units)
     seed: int = 0
@@ -110,6 +117,9 @@ class DCubedConfig:
             raise ValueError(f"dcubed: first_iid must be >= 0 (got {self.first_iid})")
         if self.schedule == "strided" and self.start != "noise":
             raise ValueError("dcubed: the strided schedule starts from noise (start: noise)")
+        if not 0.0 <= self.first_share < 1.0 or (self.first_share and not self.fill_budget):
+            raise ValueError(f"dcubed: first_share is a share of the budget in [0, 1) and needs fill_budget "
+                             f"(got {self.first_share}, fill_budget {self.fill_budget})")
         if self.score not in SCORES:
             raise ValueError(f"dcubed: unknown score {self.score!r} (one of {', '.join(SCORES)})")
         if self.schedule == "strided" and self.score != "noisy":
@@ -147,8 +157,10 @@ class DCubedConfig:
         """Set K for a budget of rollouts (the most evaluations of B that fit); with fill_budget and start:
         samples the first evaluation then takes the rollouts left over."""
         self.first_samples = 0
-        self.eval_steps = self.steps_for_budget(budget)
-        if self.fill_budget and self.start == "samples":
+        filling = self.fill_budget and self.start == "samples"
+        reserved = max(0, round(self.first_share * budget) - self.samples) if filling else 0
+        self.eval_steps = self.steps_for_budget(budget - reserved)
+        if filling:
             self.first_samples = self.samples + max(0, int(budget - self.rollouts(self.eval_steps)))
         return self
 
