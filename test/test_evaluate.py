@@ -102,7 +102,6 @@ def test_table_keeps_budgets_and_sample_counts_apart():
     assert "| mppi | 0.100" in b30 and "| dcubed | 0.700 ± 0.000 (n=1) |" in b90 and "mppi" not in b90
 
 
-
 def test_table_gives_the_papers_figures_beside_ours_on_the_tasks_it_shows():
     """The paper's Table 1 (shipped as data) is printed under our blocks, on the tasks our rows cover."""
     md = table([_row("dcubed", "flip", 0, 0.2), _row("mppi", "rope", 0, 0.1)])
@@ -111,6 +110,7 @@ def test_table_gives_the_papers_figures_beside_ours_on_the_tasks_it_shows():
     assert "| method | Rope | Flip |" in paper
     assert "| dcubed (paper) | 0.741 ± 0.031 | 0.909 ± 0.025 |" in paper
     assert "| diffusion_es (paper) | 0.192 ± 0.059 | 0.678 ± 0.032 |" in paper
+
 
 # --- the report ------------------------------------------------------------------------------------------
 

@@ -29,15 +29,13 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   2e-4), so the paper's first evaluations, of nearly pure noise, buy little at a CPU's budget.
 * `fill_budget` (with start: samples) -- the rollouts a budget leaves over after K whole evaluations of B
   (at 30 with B = 8: K = 3 spends 25) go to the first batch (13 clean samples), so D-Cubed spends the
-  budget the baselines spend.
+  budget the baselines spend. With `first_share` the first batch takes at least that share of the budget
+  and K shrinks to fit the rest: at 30 rollouts a third changes nothing (13 is already more), at 90 it gives
+  37 + 6 evaluations where the plain fill gives 10 + 10 (measured worse: off).
 
 * `first_iid` (with start: samples) -- that many of the first batch's candidates are iid N(0, I) skill
   latents, the VAE's prior (skill-MPPI's samples), instead of the LDM's: motions the LDM prior rarely makes
-  (Bun's squeezes) get a chance in the first evaluation.
-
-  With `first_share` the first batch takes at least that share of the budget and K shrinks to fit the rest:
-  at 30 rollouts it changes nothing (13 is already over a third), at 90 a third gives 37 + 6 evaluations
-  where the plain fill gives 10 + 10.
+  (Bun's squeezes) get a chance in the first evaluation (measured: off, docs/eval/README.md).
 
 * `score: x0` (off by default; measured in docs/eval/README.md) -- an evaluation at a step i > 0 rolls out
   each candidate's clean prediction x0(z_i) (and the mean's) instead of the noisy latents themselves: the

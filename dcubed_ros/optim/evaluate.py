@@ -433,7 +433,9 @@ def paper_table(tasks) -> list[str]:
     its simulator, goals and budget, not ours."""
     import yaml
 
-    paper = yaml.safe_load((Path(__file__).resolve().parents[1] / "data" / "paper_table1.yaml").read_text())
+    from ..skills.settings import DATA_ROOT
+
+    paper = yaml.safe_load((DATA_ROOT / "paper_table1.yaml").read_text())
     cols = [paper["tasks"].index(t) for t in tasks if t in paper["tasks"]]
     if not cols:
         return []
