@@ -105,6 +105,21 @@ def test_brisk_play_moves_faster_and_further_and_is_spread_through_the_dataset()
         assert np.all(q >= LOWER - 1e-9) and np.all(q <= UPPER + 1e-9)
 
 
+def test_reaching_play_moves_the_wrist_as_brisk_and_the_fingers_as_calm():
+    """`brisk_style: reach` episodes take the brisk wrist (speed up to the limit, the wide box) and keep the
+    calm finger speed; an unknown style is refused by name."""
+    calm = generate(6000, seed=7)
+    reach = generate(6000, seed=7, brisk_fraction=0.5, brisk_style="reach")
+    assert reach.info["brisk_style"] == "reach"
+    active = [e for e in range(6) if is_brisk(e, 0.5)]
+    r = np.concatenate([reach.episode(e) for e in active])
+    c = np.concatenate([calm.episode(e) for e in active])
+    assert np.abs(r[:, :16]).max() < 0.85                                        # fingers at the calm 0.8
+    assert np.abs(r[:, 16:]).max() > 0.85 > 0.5 > np.abs(c[:, 16:]).max()        # the wrist at up to the limit
+    with pytest.raises(ValueError, match="brisk_style 'fast'"):
+        generate(100, brisk_fraction=0.5, brisk_style="fast")
+
+
 def test_windows_stay_inside_episodes_and_split():
     d = generate(2500, seed=1, episode_steps=1000)
     assert list(d.starts) == [0, 1000, 2000, 2500]

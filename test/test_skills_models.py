@@ -80,6 +80,20 @@ def test_samples_look_like_play_data(skills, play):
     assert steps < 2 * np.abs(np.diff(ref, axis=0)).mean()
 
 
+def test_the_ldm_moves_the_wrist_about_as_far_as_the_play_data(skills, play):
+    """What the planners draw from: the LDM's samples move the wrist at the held-out play windows' speed (within
+    25%) and over at least 0.6 of their net travel (p90), and their latents are not shrunk below 0.7 of the
+    play's RMS (`skills.fidelity`; the shipped skills: 0.97, 0.81 and 0.81 of the play's)."""
+    from dcubed_ros.skills.fidelity import fidelity
+
+    f = fidelity(skills, play[0], samples=128)
+    p, ldm = f["play"], f["ldm"]
+    assert abs(ldm["wrist_abs"] / p["wrist_abs"] - 1) < 0.25, f
+    assert ldm["travel_p90"] > 0.6 * p["travel_p90"], f
+    assert ldm["latent_rms"] > 0.7 * p["latent_rms"], f
+    assert abs(f["reconstruction"]["travel_p90"] / p["travel_p90"] - 1) < 0.25, f
+
+
 def test_posterior_is_the_papers_equations():
     ldm = LatentDiffusion(LDMConfig(latent_dim=3, n_tokens=15, n_layer=1, n_head=1, n_embd=8))
     b = cosine_betas(200).numpy()

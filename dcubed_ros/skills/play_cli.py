@@ -35,7 +35,8 @@ def run_args(args) -> int:
         d = cfg["data"]
         data = generate(steps=args.steps or d["steps"], seed=d["seed"] if args.seed is None else args.seed,
                         episode_steps=args.episode_steps or d["episode_steps"], profile=args.profile,
-                        brisk_fraction=d["brisk_fraction"] if args.brisk is None else args.brisk)
+                        brisk_fraction=d["brisk_fraction"] if args.brisk is None else args.brisk,
+                        brisk_style=args.brisk_style or d.get("brisk_style", "brisk"))
         path = data.save(args.out)
         print(f"wrote {path}")
     else:
@@ -58,6 +59,9 @@ def add_arguments(p: argparse.ArgumentParser):
                    help="share of brisk episodes: the wrist sweeps the whole workspace and the fingers close and "
                         "open at up to the action limit (play_data.BRISK; the others: CALM); default: skills.yaml "
                         "data.brisk_fraction")
+    g.add_argument("--brisk-style", default=None, choices=["brisk", "reach"],
+                   help="how those episodes move: brisk (fingers and wrist fast) or reach (the brisk wrist, calm "
+                        "fingers: play_data.REACH); default: skills.yaml data.brisk_style")
     i = sub.add_parser("info", help="steps, episodes, sha256, provenance and motion statistics of a dataset")
     i.add_argument("file", nargs="?", help="a play .npz (default: the shipped one)")
     for q in (g, i):

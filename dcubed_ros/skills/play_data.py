@@ -13,7 +13,8 @@ closing the hand, moving single fingers, pinching, moving and flexing the wrist 
   episode started, or rests;
 * optionally (`brisk_fraction`, off in the shipped data) a share of brisk episodes (`BRISK`): fingers and
   wrist at up to the action limit, often in steady constant-velocity pushes, the wrist through a box twice
-  as wide. Measured and not shipped: it plans worse on Flip (docs/skills.md).
+  as wide; or of reaching episodes (`REACH`, `brisk_style: reach`): that wrist with calm fingers. Both
+  measured and not shipped: they plan worse (docs/skills.md).
 
 Everything is stored as actions in the contract of DESIGN.md: per step 22 numbers in [-1, 1], 16 joint
 deltas in units of `joint_delta_rad` and 6 base deltas in units of `base_translation` and
@@ -339,6 +340,13 @@ CALM = PlayStyle()
 # with short pauses -- what a person does when they knead or grab something rather than wave a hand in place.
 BRISK = PlayStyle(finger_speed=(0.5, 1.0), finger_steady=0.5, box=0.25, turn=0.8, speed=(0.3, 1.0), steady=0.5,
                   rest=0.25, min_dur=6, hold=(3, 30))
+# Reaching play: BRISK's wrist (the whole workspace at up to the action limit) with CALM's fingers -- what the
+# two-hand tasks' approach needs, without the fast finger moves that toss Flip's disc (docs/skills.md).
+REACH = PlayStyle(finger_speed=CALM.finger_speed, finger_steady=CALM.finger_steady, box=BRISK.box,
+                  turn=BRISK.turn, speed=BRISK.speed, steady=BRISK.steady, rest=BRISK.rest, min_dur=BRISK.min_dur,
+                  hold=BRISK.hold)
+# the styles a dataset's active share (`brisk_fraction`) can move in, by name (skills.yaml data.brisk_style)
+ACTIVE_STYLES = {"brisk": BRISK, "reach": REACH}
 
 
 def generate_episode(rng, n_steps: int, joint_delta: float, base_translation: float, base_rotation: float,
@@ -371,10 +379,13 @@ def is_brisk(e: int, brisk_fraction: float) -> bool:
 
 
 def generate(steps: int = 50000, seed: int = 0, episode_steps: int = 1000, profile: str = "quick",
-             brisk_fraction: float = 0.0) -> PlayData:
+             brisk_fraction: float = 0.0, brisk_style: str = "brisk") -> PlayData:
     """Synthetic play data: ceil(steps / episode_steps) episodes, reproducible from `seed` (episode e draws
     from the generator seeded (seed, e), so a longer dataset extends a shorter one). `brisk_fraction` of
-    the episodes move as BRISK, the others as CALM."""
+    the episodes move in the style `brisk_style` names (ACTIVE_STYLES: BRISK or REACH), the others as CALM."""
+    if brisk_style not in ACTIVE_STYLES:
+        raise ValueError(f"play data: unknown brisk_style {brisk_style!r} (one of {', '.join(ACTIVE_STYLES)})")
+    active = ACTIVE_STYLES[brisk_style]
     act = sim_profile(profile)["action"]
     n_ep = max(1, int(np.ceil(steps / episode_steps)))
     lengths = [episode_steps] * (n_ep - 1) + [steps - episode_steps * (n_ep - 1)]
@@ -382,7 +393,7 @@ def generate(steps: int = 50000, seed: int = 0, episode_steps: int = 1000, profi
     for e, n in enumerate(lengths):
         a, q = generate_episode(np.random.default_rng([seed, e]), n, act["joint_delta_rad"],
                                 act["base_translation"], act["base_rotation_rad"],
-                                style=BRISK if is_brisk(e, brisk_fraction) else CALM)
+                                style=active if is_brisk(e, brisk_fraction) else CALM)
         acts.append(a)
         q0.append(q)
     starts = np.concatenate([[0], np.cumsum(lengths)])
@@ -391,4 +402,6 @@ def generate(steps: int = 50000, seed: int = 0, episode_steps: int = 1000, profi
             "base_rotation_rad": act["base_rotation_rad"], "generator": "play_data.generate"}
     if brisk_fraction:
         info["brisk_fraction"] = brisk_fraction
+        if brisk_style != "brisk":  # the datasets made before REACH existed keep their info (and hash)
+            info["brisk_style"] = brisk_style
     return PlayData(np.concatenate(acts), starts, np.array(q0), info)
