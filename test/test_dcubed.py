@@ -230,6 +230,38 @@ def test_the_first_batch_can_mix_in_the_vae_prior():
         DCubedConfig(first_iid=2)  # the paper's start has no first batch of clean samples
 
 
+class TwoHandToy(CountingToy):
+    def __init__(self, n_envs):
+        super().__init__(n_envs)
+        self.spec = SimpleNamespace(n_hands=2, fixed_base=False)
+
+
+def test_coupled_candidates_move_the_second_hand_as_the_mirror_image_of_the_first():
+    """coupled_hands: in every batch that share of the candidates (spread evenly) drive the second hand with the
+    first hand's skill trajectory reflected across an x-plane (x translation and the y, z rotation components
+    negated, fingers as they are); the others keep their own, and off, nothing is mirrored."""
+    from dcubed_ros.optim.latents import MIRROR_X
+
+    skills = load_skills("quick")
+    cfg = DCubedConfig(samples=4, eval_steps=3, seed=2, start="samples", coupled_hands=0.5)
+    assert cfg.coupled(4) == [1, 3] and DCubedConfig(coupled_hands=1.0).coupled(3) == [0, 1, 2]
+    toy = TwoHandToy(5)
+    DCubed(skills, toy, None, cfg).run()
+    mirror = MIRROR_X.numpy()
+    for batch in toy.seen:
+        first, second = batch[..., :22], batch[..., 22:]
+        for b in range(4):
+            same = np.abs(second[b] - first[b] * mirror).max() < 1e-6
+            assert same == (b in (1, 3)), (b, len(toy.seen))
+    assert np.abs(toy.seen[0][1, :, 16]).max() > 0.05  # there was a wrist motion to mirror
+    off = TwoHandToy(5)
+    DCubed(skills, off, None, DCubedConfig(samples=4, eval_steps=3, seed=2, start="samples")).run()
+    a = off.seen[0]
+    assert all(np.abs(a[b, :, 22:] - a[b, :, :22] * mirror).max() > 1e-3 for b in range(4))
+    with pytest.raises(ValueError, match="coupled_hands"):
+        DCubedConfig(coupled_hands=1.5)
+
+
 def test_the_mean_rolls_out_with_the_next_batch_and_changes_nothing():
     """Where the problem has room for B + 1, each predicted mean is rolled out with the next step's candidates
     instead of alone: the same trajectory, cost, rollouts and per-step record as a run with a mean problem of

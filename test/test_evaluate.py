@@ -79,6 +79,20 @@ def test_rows_measured_on_other_goal_files_or_settings_are_run_again_and_left_ou
     assert "0.200" in md and "0.900" not in md and "0.800" not in md and "0.700" not in md
 
 
+def test_a_two_hand_setting_leaves_the_one_hand_tasks_rows_as_they_are(monkeypatch):
+    """Settings only two-hand tasks read (planning.TWO_HAND_SETTINGS, e.g. D-Cubed's coupled_hands) enter the
+    digest of a two-hand task's rows and not a one-hand task's, so turning one on re-runs Bun and not Flip."""
+    from dcubed_ros.optim import planning
+
+    before = {t: planning.settings_digest("dcubed", "quick", t) for t in ("flip", "bun")}
+    assert before["flip"] == before["bun"] == planning.settings_digest("dcubed", "quick")
+    real = planning.optimiser_settings
+    monkeypatch.setattr(planning, "optimiser_settings",
+                        lambda m, p: {**real(m, p), "coupled_hands": 0.5} if m == "dcubed" else real(m, p))
+    assert planning.settings_digest("dcubed", "quick", "flip") == before["flip"]
+    assert planning.settings_digest("dcubed", "quick", "bun") != before["bun"]
+
+
 def test_wrap_is_also_tabled_relative_to_holding_still():
     """On Wrap the dough's settling alone scores most of the normalised improvement: the table also gives each
     method's gain over holding still on the same goal, max(0, (d_hold - dT) / d_hold)."""

@@ -42,6 +42,12 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   selection then compares the trajectories the samples are heading for, and every rollout is a plan that
   can be returned.
 
+* `coupled_hands` (two-hand tasks; off by default, measured in docs/eval/README.md) -- that share of every
+  batch's candidates move both hands by one skill trajectory, the second hand's mirrored across the plane
+  x = const the tasks place the hands symmetrically about (latents_to_actions, mirror_second); the other
+  candidates keep a trajectory per hand, read in the same mirrored frame. A squeeze from both sides (Bun,
+  Dumpling) is then one sample's motion, where independent hands need two samples that happen to agree.
+
 `schedule: strided` keeps the old sampler for the ablation: K Gaussian jumps between K of the N steps (DDPM
 respacing), which at small K collapses the LDM's samples towards the mean (latent RMS 0.27 at K = 3 against
 0.84 for all 200 steps).
@@ -95,6 +101,9 @@ class DCubedConfig:
     guidance_scale: float = 0.0
     guide_fraction: float = 0.5
     gradient_cost: float = 1.0  # plain rollouts a guided step's gradient rollout is charged (optim.gradient_rollout_cost)
+    # Two-hand tasks: this share of every batch's candidates move both hands by one skill trajectory, the second
+    # hand's mirrored (see the module doc); the others keep a trajectory per hand. 0 = off (the paper).
+    coupled_hands: float = 0.0
 
     def __post_init__(self):
         if self.schedule not in SCHEDULES:
@@ -122,10 +131,17 @@ class DCubedConfig:
             raise ValueError(f"dcubed: unknown score {self.score!r} (one of {', '.join(SCORES)})")
         if self.schedule == "strided" and self.score != "noisy":
             raise ValueError("dcubed: the strided schedule scores the latents as they are (score: noisy)")
+        if not 0.0 <= self.coupled_hands <= 1.0:
+            raise ValueError(f"dcubed: coupled_hands is a share of the candidates in [0, 1] (got {self.coupled_hands})")
 
     def guided(self, k: int, total: int) -> bool:
         """Whether evaluation k of `total` (1-based) guides the samples of the next step."""
         return self.guidance_scale > 0 and k < total and k > total - round(total * self.guide_fraction)
+
+    def coupled(self, n: int) -> list[int]:
+        """Which of n candidates move both hands by one trajectory: coupled_hands of them, spread evenly."""
+        p = self.coupled_hands
+        return [b for b in range(n) if int((b + 1) * p + 1e-9) > int(b * p + 1e-9)]
 
     def first_batch(self) -> int:
         """Candidates of the first evaluation (B unless first_samples says otherwise)."""
@@ -236,6 +252,8 @@ class DCubed:
             raise ValueError(f"problem simulates {problem.n_envs} candidates, D-Cubed samples {self.cfg.first_batch()}")
         self.n_hands = problem.spec.n_hands
         self.fixed_base = problem.spec.fixed_base
+        # the second hand's skills are read mirrored wherever some candidates couple the hands
+        self.mirror = self.cfg.coupled_hands > 0 and self.n_hands == 2 and not self.fixed_base
         if problem.horizon != skills.horizon:
             raise ValueError(f"task horizon {problem.horizon} != skill trajectory length {skills.horizon}")
 
@@ -248,7 +266,15 @@ class DCubed:
 
     def actions(self, z: torch.Tensor) -> np.ndarray:
         """Latents (B, hands, 15, Z) -> actions (B, T, hands * A) for the problem's action contract."""
-        return latents_to_actions(self.skills, z, self.fixed_base)
+        return latents_to_actions(self.skills, z, self.fixed_base, self.mirror)
+
+    def _couple(self, z: torch.Tensor) -> torch.Tensor:
+        """The coupled candidates' second hand takes the first hand's latents (a projection, after every
+        update of the samples), so their two hands stay one mirrored trajectory."""
+        if self.mirror:
+            idx = self.cfg.coupled(len(z))
+            z[idx, 1] = z[idx, 0]
+        return z
 
     @torch.no_grad()
     def run(self, progress=None, should_stop=None) -> Result:
@@ -275,7 +301,7 @@ class DCubed:
     #    whether it was cancelled before its last one
     def _full(self, progress, should_stop) -> bool:
         cfg, sk = self.cfg, self.skills
-        z, top, done = self._noise(), sk.n_steps - 1, 0
+        z, top, done = self._couple(self._noise()), sk.n_steps - 1, 0
         if cfg.start == "samples":
             # the first evaluation: first_batch() clean samples of the LDM (no selection on the way), then the
             # best one re-noised to restart_step, q(z_top | z_best), where the other K - 1 evaluations begin.
@@ -284,13 +310,14 @@ class DCubed:
             extra = cfg.first_batch() - cfg.samples
             extra_gen = torch.Generator(device=sk.device).manual_seed(cfg.seed + 2 ** 32) if extra > 0 else None
             if extra_gen is not None:
-                z = torch.cat([z, self._noise(extra, extra_gen)])
+                z = self._couple(torch.cat([z, self._noise(extra, extra_gen)]))
             for i in range(top, -1, -1):
                 z = self._ancestral(z, i, extra_gen)
             n_iid = cfg.first_iid_count()
             if n_iid:  # the last n_iid candidates are the VAE prior's instead (their own generator again)
                 iid_gen = torch.Generator(device=sk.device).manual_seed(cfg.seed + 2 ** 33)
                 z[len(z) - n_iid:] = self._noise(n_iid, iid_gen)
+                z = self._couple(z)
             taus = [0] + evaluation_steps(sk.n_steps, cfg.eval_steps - 1, cfg.restart_step)
             taus = taus[:cfg.eval_steps]
             self._evaluate(z)
@@ -301,7 +328,7 @@ class DCubed:
                 return len(taus) > 1
             top = cfg.restart_step  # with K = 2 the one evaluation left is of the clean latents, at step 0
             abar = sk.ldm.alphas_cumprod[top]
-            z = abar.sqrt() * self._best[0] + (1 - abar).sqrt() * self._noise()
+            z = self._couple(abar.sqrt() * self._best[0] + (1 - abar).sqrt() * self._noise())
         else:
             taus = evaluation_steps(sk.n_steps, cfg.eval_steps)
         total = len(taus)
@@ -317,14 +344,14 @@ class DCubed:
             if i > 0:
                 if cfg.guided(done, total):
                     centre = self._guided(centre)
-                z = centre + spread * self._noise()
+                z = self._couple(centre + spread * self._noise())
         return False
 
     def _strided(self, progress, should_stop) -> bool:
         """The old sampler: K Gaussian jumps between K of the N steps (kept for the ablation)."""
         cfg = self.cfg
         taus, coefs = strided_schedule(self.skills.ldm.alphas_cumprod, cfg.eval_steps)
-        z = self._noise()
+        z = self._couple(self._noise())
         for k, (tau, (c_x0, c_xt, var)) in enumerate(zip(taus, coefs), start=1):
             z_best = self._evaluate(z)
             x0 = self.skills.ldm.predict_x0(self._flat(z_best), tau, cfg.clip_x0)
@@ -335,7 +362,7 @@ class DCubed:
             centre = self._mu_best
             if cfg.guided(k, len(taus)):
                 centre = self._guided(centre)
-            z = centre + (var ** 0.5) * self._noise()
+            z = self._couple(centre + (var ** 0.5) * self._noise())
         return False
 
     # -- one evaluation (Algorithm 1, lines 5-10)
@@ -435,10 +462,10 @@ class DCubed:
         mu, var, _ = self.skills.posterior(self._flat(z), i, self.cfg.clip_x0)
         mu = self._unflat(mu)
         if i == 0:
-            return mu
+            return self._couple(mu)
         noise = self._noise(len(mu)) if extra_gen is None else torch.cat(
             [self._noise(), self._noise(len(mu) - self.cfg.samples, extra_gen)])
-        return mu + var[0].sqrt() * noise
+        return self._couple(mu + var[0].sqrt() * noise)
 
     def _guided(self, mu: torch.Tensor) -> torch.Tensor:
         """mu - gamma * d cost(decode(mu)) / d mu, through the decoder and the differentiable simulator (one
@@ -447,7 +474,7 @@ class DCubed:
         self._gradient_rollouts += 1
         with torch.enable_grad():
             zg = mu.detach().requires_grad_(True)
-            cost = self.grad_problem.costs(latents_to_actions_torch(self.skills, zg, self.fixed_base))
+            cost = self.grad_problem.costs(latents_to_actions_torch(self.skills, zg, self.fixed_base, self.mirror))
             grad, = torch.autograd.grad(cost.sum(), zg)
         return (zg - self.cfg.guidance_scale * grad).detach()
 

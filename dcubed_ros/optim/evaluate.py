@@ -212,23 +212,24 @@ def key_of(row: dict, digests=None) -> RunKey:
     be of the current settings (it is, unless a later change re-marked it: see docs/eval/README.md)."""
     key = RunKey(*(row.get(f, "") for f in RunKey.__dataclass_fields__))
     if digests is not None and not key.settings:
-        key = replace(key, settings=digests(key.method, key.profile))
+        key = replace(key, settings=digests(key.method, key.profile, key.task))
     return key
 
 
 def current_digests():
-    """settings_digest(method, profile), each computed once (None for a method or profile that is gone)."""
+    """settings_digest(method, profile, task), each computed once (None for a method, profile or task that is
+    gone)."""
     from .planning import settings_digest
 
     cache = {}
 
-    def digest(method, profile):
-        if (method, profile) not in cache:
+    def digest(method, profile, task=None):
+        if (method, profile, task) not in cache:
             try:
-                cache[method, profile] = settings_digest(method, profile)
+                cache[method, profile, task] = settings_digest(method, profile, task)
             except (ValueError, KeyError, FileNotFoundError):
-                cache[method, profile] = None
-        return cache[method, profile]
+                cache[method, profile, task] = None
+        return cache[method, profile, task]
 
     return digest
 
@@ -248,7 +249,8 @@ def current_rows(rows: list[dict]) -> tuple[list[dict], int]:
                 versions[at] = goals.version(*at)
             except FileNotFoundError:
                 versions[at] = None
-        if r.get("goals", "") == versions[at] and key_of(r, digests).settings == digests(r["method"], r["profile"]):
+        current = digests(r["method"], r["profile"], r["task"])
+        if r.get("goals", "") == versions[at] and key_of(r, digests).settings == current:
             kept.append(r)
     return kept, len(rows) - len(kept)
 
@@ -304,7 +306,7 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
     from ..sim.goals import version
 
     goal_files = {t: version(t, profile) for t in tasks}
-    todo = [RunKey(m, t, g, s, budget, samples, profile, goal_files[t], digests(m, profile))
+    todo = [RunKey(m, t, g, s, budget, samples, profile, goal_files[t], digests(m, profile, t))
             for s in seeds for g in goals for t in tasks for m in methods]
     todo = [k for k in todo if k not in done]
     units = work_units(todo, together)

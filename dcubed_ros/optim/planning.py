@@ -146,13 +146,21 @@ def optimiser_settings(method: str, profile: str) -> dict:
     return out
 
 
-def settings_digest(method: str, profile: str) -> str:
+# settings only a two-hand task reads: a one-hand task's rows do not change with them
+TWO_HAND_SETTINGS = ("coupled_hands",)
+
+
+def settings_digest(method: str, profile: str, task: str | None = None) -> str:
     """A short digest of `method`'s settings in `profile` (optimiser_settings): evaluation rows record it, so a
     changed setting makes the old rows another measurement instead of mixing with the new ones. The default
-    budget is left out: a row keys the budget it ran at on its own."""
+    budget is left out: a row keys the budget it ran at on its own. With `task`, the settings that task does
+    not read are left out too (TWO_HAND_SETTINGS on a one-hand task)."""
     import hashlib
 
-    settings = {k: v for k, v in optimiser_settings(method, profile).items() if k not in ("budget", "default_budget")}
+    unread = ("budget", "default_budget")
+    if task is not None and get_task(task).n_hands < 2:
+        unread += TWO_HAND_SETTINGS
+    settings = {k: v for k, v in optimiser_settings(method, profile).items() if k not in unread}
     text = json.dumps(settings, sort_keys=True, default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:10]
 
