@@ -91,6 +91,39 @@ def test_diffusion_es_improves_on_its_initial_population(skills, skill_target):
     assert truncation[0] == 10 and truncation[-1] == 1 and truncation == sorted(truncation, reverse=True)
 
 
+class RecordingTwoHands(ToyProblem):
+    """ToyProblem of two free-base hands that keeps every batch it is asked to roll out."""
+
+    def __init__(self, n_envs):
+        super().__init__(np.zeros((150, 44)), n_envs, n_hands=2, fixed_base=False)
+        self.seen = []
+
+    def evaluate(self, actions):
+        self.seen.append(np.array(actions))
+        return super().evaluate(actions)
+
+
+@pytest.mark.parametrize("method, cfg, coupled", [
+    ("mppi", MPPIConfig(samples=5, budget=10, coupled_hands=0.5), [2, 4]),   # of the perturbed 1..4
+    ("skill_mppi", SkillMPPIConfig(samples=5, budget=10, coupled_hands=0.5), [2, 4]),
+    ("diffusion_es", DiffusionESConfig(samples=4, budget=8, coupled_hands=0.5), [1, 3]),
+])
+def test_every_method_can_couple_the_two_hands_as_dcubed_does(method, cfg, coupled, skills):
+    """coupled_hands gives the baselines D-Cubed's option: that share of the candidates drive the second hand
+    as the mirror image of the first (raw actions for MPPI, skill latents for the others), every batch."""
+    from dcubed_ros.optim.latents import MIRROR_X
+
+    toy = RecordingTwoHands(cfg.samples)
+    _, cls, needs_skills = BASELINES[method]
+    cls(toy, cfg, skills if needs_skills else None).run()
+    mirror = MIRROR_X.numpy()
+    first = 0 if method == "diffusion_es" else 1   # MPPI's candidate 0 is the nominal, as it stands
+    for batch in toy.seen:
+        mirrored = [b for b in range(first, cfg.samples)
+                    if np.abs(batch[b, :, 22:] - batch[b, :, :22] * mirror).max() < 1e-6]
+        assert mirrored == coupled and np.abs(batch[coupled, :, 16]).max() > 0, (method, mirrored)
+
+
 def test_gradient_trajectory_optimisation_lowers_a_quadratic_and_spends_its_budget_exactly():
     target = np.random.default_rng(0).uniform(-0.6, 0.6, (150, 16))
     prob = ToyDifferentiableProblem(target, n_envs=1)

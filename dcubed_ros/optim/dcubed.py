@@ -60,7 +60,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .latents import latents_to_actions, latents_to_actions_torch
+from .latents import coupled_indices, latents_to_actions, latents_to_actions_torch, mirrors_second_hand
 
 SCHEDULES = ("full", "strided")
 STARTS = ("noise", "samples")
@@ -140,8 +140,7 @@ class DCubedConfig:
 
     def coupled(self, n: int) -> list[int]:
         """Which of n candidates move both hands by one trajectory: coupled_hands of them, spread evenly."""
-        p = self.coupled_hands
-        return [b for b in range(n) if int((b + 1) * p + 1e-9) > int(b * p + 1e-9)]
+        return coupled_indices(n, self.coupled_hands)
 
     def first_batch(self) -> int:
         """Candidates of the first evaluation (B unless first_samples says otherwise)."""
@@ -253,7 +252,7 @@ class DCubed:
         self.n_hands = problem.spec.n_hands
         self.fixed_base = problem.spec.fixed_base
         # the second hand's skills are read mirrored wherever some candidates couple the hands
-        self.mirror = self.cfg.coupled_hands > 0 and self.n_hands == 2 and not self.fixed_base
+        self.mirror = mirrors_second_hand(self.cfg.coupled_hands, self.n_hands, self.fixed_base)
         if problem.horizon != skills.horizon:
             raise ValueError(f"task horizon {problem.horizon} != skill trajectory length {skills.horizon}")
 

@@ -13,6 +13,17 @@ MIRROR_X = torch.ones(NUM_JOINTS + 6)
 MIRROR_X[[NUM_JOINTS, NUM_JOINTS + 4, NUM_JOINTS + 5]] = -1.0
 
 
+def coupled_indices(n: int, share: float) -> list[int]:
+    """Which of n candidates drive both hands by one trajectory (the second hand mirrored): `share` of them,
+    spread evenly (every optimiser's `coupled_hands`)."""
+    return [b for b in range(n) if int((b + 1) * share + 1e-9) > int(b * share + 1e-9)]
+
+
+def mirrors_second_hand(share: float, n_hands: int, fixed_base: bool) -> bool:
+    """Whether a run reads the second hand's motion mirrored: some candidates couple two free-base hands."""
+    return share > 0 and n_hands == 2 and not fixed_base
+
+
 def latents_to_actions(skills, z: torch.Tensor, fixed_base: bool, mirror_second: bool = False) -> np.ndarray:
     """Normalised latents (B, hands, 15, Z) -> actions (B, T, hands * A): one skill trajectory decoded per
     hand, the hands' actions concatenated; a fixed-base task keeps only the 16 joint actions of each hand.

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from ..dcubed import strided_schedule
-from ..latents import latents_to_actions
+from ..latents import coupled_indices, latents_to_actions, mirrors_second_hand
 from .base import Budget, softmin_weights
 
 
@@ -37,6 +37,7 @@ class DiffusionESConfig:
     clip_x0: float | None = 3.0
     budget: int = 90
     seed: int = 0
+    coupled_hands: float = 0.0  # two-hand tasks: share of the population whose hands share one mirrored trajectory
 
 
 class DiffusionES:
@@ -49,6 +50,15 @@ class DiffusionES:
         if problem.horizon != skills.horizon:
             raise ValueError(f"task horizon {problem.horizon} != skill trajectory length {skills.horizon}")
         self.n_hands, self.fixed_base = problem.spec.n_hands, problem.spec.fixed_base
+        self.mirror = mirrors_second_hand(self.cfg.coupled_hands, self.n_hands, self.fixed_base)
+
+    def _couple(self, z):
+        """The coupled members' second hand takes the first hand's latents (z flat: (P * hands, 15, Z))."""
+        if self.mirror:
+            zz = z.reshape(self.cfg.samples, self.n_hands, *z.shape[1:])
+            idx = coupled_indices(self.cfg.samples, self.cfg.coupled_hands)
+            zz[idx, 1] = zz[idx, 0]
+        return z
 
     def _shape(self):
         return (self.cfg.samples * self.n_hands, self.skills.n_latents, self.skills.latent_dim)
@@ -61,11 +71,12 @@ class DiffusionES:
             z = c_x0 * x0 + c_xt * z
             if var > 1e-12:
                 z = z + var ** 0.5 * torch.randn(z.shape, generator=gen, device=z.device)
+            z = self._couple(z)
         return z
 
     def _evaluate(self, budget, z):
         z = z.reshape(self.cfg.samples, self.n_hands, *z.shape[1:])
-        return budget.evaluate(latents_to_actions(self.skills, z, self.fixed_base))
+        return budget.evaluate(latents_to_actions(self.skills, z, self.fixed_base, self.mirror))
 
     @torch.no_grad()
     def run(self, progress=None, should_stop=None):
@@ -75,7 +86,7 @@ class DiffusionES:
         budget = Budget(self.problem, cfg.budget)
         generations = budget.batches_left - 1
         taus, coefs = strided_schedule(ldm.alphas_cumprod, cfg.init_steps)
-        z = self._denoise(torch.randn(self._shape(), generator=gen, device=self.skills.device),
+        z = self._denoise(self._couple(torch.randn(self._shape(), generator=gen, device=self.skills.device)),
                           list(zip(taus, coefs)), gen)
         costs = self._evaluate(budget, z)
         total = generations + 1
@@ -88,7 +99,7 @@ class DiffusionES:
             idx = rng.choice(cfg.samples, cfg.samples, p=softmin_weights(costs, cfg.temperature))
             z = z.reshape(cfg.samples, self.n_hands, *z.shape[1:])[torch.as_tensor(idx)].reshape(self._shape())
             noise = torch.randn(z.shape, generator=gen, device=z.device)
-            z = ldm.q_sample(z, n - 1, noise)
+            z = self._couple(ldm.q_sample(z, n - 1, noise))
             # the last n steps of the full schedule: n-1 .. 0, each the one-step posterior
             z = self._denoise(z, list(zip(full[0][-n:], full[1][-n:])), gen)
             costs = self._evaluate(budget, z)

@@ -10,6 +10,8 @@ steps after it their nominal value. Each iteration:
     w_j = softmin(S_j; temperature relative to the batch's cost spread)
     U[window] += sum_j w_j eps_j
 
+With `coupled_hands` (two-hand tasks) that share of the perturbed candidates drive the second hand as the
+mirror image of the first (D-Cubed's option of the same name, given to every method alike).
 The result is the lowest-cost sequence ever rolled out (its cost is known exactly). No control-cost term
 (lambda u^T Sigma^-1 eps) is added: the task cost is the only objective, as for every method here.
 `SkillMPPI` runs the same update over skill latents.
@@ -20,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..latents import MIRROR_X, coupled_indices, mirrors_second_hand
 from .base import Budget, softmin_weights
 
 
@@ -31,6 +34,7 @@ class MPPIConfig:
     temperature: float = 0.1  # lambda, relative to the batch's cost spread
     budget: int = 90  # simulator rollouts
     seed: int = 0
+    coupled_hands: float = 0.0  # two-hand tasks: share of the perturbed candidates whose hands mirror each other
 
 
 class MPPI:
@@ -40,6 +44,10 @@ class MPPI:
         self.problem, self.cfg, self.skills = problem, cfg or MPPIConfig(), skills
         if problem.n_envs != self.cfg.samples:
             raise ValueError(f"problem simulates {problem.n_envs} candidates, MPPI samples {self.cfg.samples}")
+        spec = problem.spec
+        self.mirror = mirrors_second_hand(self.cfg.coupled_hands, spec.n_hands, spec.fixed_base)
+        # the perturbed candidates (1..samples-1; 0 is the nominal) that couple the hands
+        self.coupled = [b + 1 for b in coupled_indices(self.cfg.samples - 1, self.cfg.coupled_hands)]
 
     # the parameter sequence (L, ...) that MPPI perturbs, and how it becomes actions (B, T, A)
     def nominal(self) -> np.ndarray:
@@ -47,6 +55,13 @@ class MPPI:
 
     def decode(self, theta: np.ndarray) -> np.ndarray:
         return theta
+
+    def couple(self, cand: np.ndarray) -> np.ndarray:
+        """The coupled candidates' second hand does the mirror image of the first's (raw actions)."""
+        if self.mirror:
+            A = cand.shape[-1] // 2
+            cand[self.coupled, :, A:] = cand[self.coupled, :, :A] * MIRROR_X.numpy()
+        return cand
 
     def windows(self, iterations: int, length: int) -> list[int]:
         h = min(self.cfg.horizon, length)
@@ -65,7 +80,7 @@ class MPPI:
         for k, s in enumerate(starts, start=1):
             eps = np.zeros((cfg.samples, len(U)) + U.shape[1:])
             eps[1:, s:s + h] = rng.normal(0.0, cfg.noise_sigma, (cfg.samples - 1, h) + U.shape[1:])
-            cand = np.clip(U[None] + eps, -self.bound, self.bound)
+            cand = self.couple(np.clip(U[None] + eps, -self.bound, self.bound))
             eps = cand - U[None]
             costs = budget.evaluate(self.decode(cand))
             U = U + np.tensordot(softmin_weights(costs, cfg.temperature), eps, axes=1)

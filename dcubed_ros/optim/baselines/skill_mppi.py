@@ -4,7 +4,7 @@ The parameters are one skill trajectory per hand, 15 normalised latents (the LDM
 about N(0, I) there), starting at the prior mean 0. The horizon is 15 skills -- the whole 150-step task, so
 every iteration perturbs every latent (the window cannot recede further). Candidates are decoded by the
 skill VAE as D-Cubed decodes its samples; there is no diffusion prior, the latents are only clipped to
-+-latent_clip.
++-latent_clip. `coupled_hands` couples a share of the candidates' two hands as MPPI's does, in latent space.
 """
 from __future__ import annotations
 
@@ -26,6 +26,7 @@ class SkillMPPIConfig:
     budget: int = 90
     seed: int = 0
     latent_clip: float = 3.0
+    coupled_hands: float = 0.0
 
 
 class SkillMPPI(MPPI):
@@ -43,4 +44,10 @@ class SkillMPPI(MPPI):
 
     def decode(self, theta: np.ndarray) -> np.ndarray:
         z = torch.as_tensor(theta.transpose(0, 2, 1, 3), dtype=torch.float32, device=self.skills.device)
-        return latents_to_actions(self.skills, z, self.fixed_base)
+        return latents_to_actions(self.skills, z, self.fixed_base, self.mirror)
+
+    def couple(self, cand: np.ndarray) -> np.ndarray:
+        """The coupled candidates' second hand follows the first hand's skill latents (decoded mirrored)."""
+        if self.mirror:
+            cand[self.coupled, :, 1] = cand[self.coupled, :, 0]
+        return cand
