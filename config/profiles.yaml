@@ -39,6 +39,9 @@ quick:
       restart_step: 100        #   docs/eval/README.md); `start: noise` is the paper's (10 x 9 - 1 = 89 rollouts)
       fill_budget: true        # what K whole evaluations leave of a --budget goes to the first batch (30: 13 + 8 + 1
                                #   + 8 where it spent 25), so D-Cubed spends the rollouts the baselines spend
+      coupled_hands: 0.5       # two-hand tasks: half of every batch drives both hands by one mirrored skill trajectory
+                               #   (a deviation, measured: Bun 0.031 -> 0.191 at 30, Rope and Dumpling level;
+                               #   docs/eval/README.md). Every method has the option; skill-MPPI measured worse with it
     # baselines get D-Cubed's budget (rollouts); each spends it in whole batches of `samples`
     mppi:
       samples: 30              # the paper's MPPI: 30 samples, a 15-step window receding over the 150 steps

@@ -84,11 +84,12 @@ def test_a_two_hand_setting_leaves_the_one_hand_tasks_rows_as_they_are(monkeypat
     digest of a two-hand task's rows and not a one-hand task's, so turning one on re-runs Bun and not Flip."""
     from dcubed_ros.optim import planning
 
+    real = planning.optimiser_settings
+    off = lambda m, p: {k: v for k, v in real(m, p).items() if k != "coupled_hands"}
+    monkeypatch.setattr(planning, "optimiser_settings", off)
     before = {t: planning.settings_digest("dcubed", "quick", t) for t in ("flip", "bun")}
     assert before["flip"] == before["bun"] == planning.settings_digest("dcubed", "quick")
-    real = planning.optimiser_settings
-    monkeypatch.setattr(planning, "optimiser_settings",
-                        lambda m, p: {**real(m, p), "coupled_hands": 0.5} if m == "dcubed" else real(m, p))
+    monkeypatch.setattr(planning, "optimiser_settings", lambda m, p: {**off(m, p), "coupled_hands": 0.5})
     assert planning.settings_digest("dcubed", "quick", "flip") == before["flip"]
     assert planning.settings_digest("dcubed", "quick", "bun") != before["bun"]
 
