@@ -14,7 +14,7 @@ import json
 
 import numpy as np
 
-from .play_data import PlayData, generate
+from .play_data import ACTIVE_STYLES, PlayData, generate
 from .settings import shipped_play_path, skills_profile
 
 
@@ -59,7 +59,7 @@ def add_arguments(p: argparse.ArgumentParser):
                    help="share of brisk episodes: the wrist sweeps the whole workspace and the fingers close and "
                         "open at up to the action limit (play_data.BRISK; the others: CALM); default: skills.yaml "
                         "data.brisk_fraction")
-    g.add_argument("--brisk-style", default=None, choices=["brisk", "reach"],
+    g.add_argument("--brisk-style", default=None, choices=list(ACTIVE_STYLES),
                    help="how those episodes move: brisk (fingers and wrist fast) or reach (the brisk wrist, calm "
                         "fingers: play_data.REACH); default: skills.yaml data.brisk_style")
     i = sub.add_parser("info", help="steps, episodes, sha256, provenance and motion statistics of a dataset")

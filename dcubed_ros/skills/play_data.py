@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -342,9 +342,7 @@ BRISK = PlayStyle(finger_speed=(0.5, 1.0), finger_steady=0.5, box=0.25, turn=0.8
                   rest=0.25, min_dur=6, hold=(3, 30))
 # Reaching play: BRISK's wrist (the whole workspace at up to the action limit) with CALM's fingers -- what the
 # two-hand tasks' approach needs, without the fast finger moves that toss Flip's disc (docs/skills.md).
-REACH = PlayStyle(finger_speed=CALM.finger_speed, finger_steady=CALM.finger_steady, box=BRISK.box,
-                  turn=BRISK.turn, speed=BRISK.speed, steady=BRISK.steady, rest=BRISK.rest, min_dur=BRISK.min_dur,
-                  hold=BRISK.hold)
+REACH = replace(BRISK, finger_speed=CALM.finger_speed, finger_steady=CALM.finger_steady)
 # the styles a dataset's active share (`brisk_fraction`) can move in, by name (skills.yaml data.brisk_style)
 ACTIVE_STYLES = {"brisk": BRISK, "reach": REACH}
 
