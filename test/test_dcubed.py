@@ -262,6 +262,21 @@ def test_coupled_candidates_move_the_second_hand_as_the_mirror_image_of_the_firs
         DCubedConfig(coupled_hands=1.5)
 
 
+def test_a_plan_request_sets_coupled_hands_for_the_methods_that_have_it_and_refuses_it_elsewhere():
+    """The planner's coupled_hands parameter reaches D-Cubed's and a baseline's settings; unset, the profile's
+    stands; outside [0, 1], or for a method without the option, the request is refused before anything runs."""
+    from dcubed_ros.optim.planning import InvalidRequest, PlanRequest, baseline_config, check_request, dcubed_config
+
+    bun = dict(task="bun", goal_index=0, budget=30)
+    assert dcubed_config(PlanRequest(**bun)).coupled_hands == 0.5  # the quick profile's
+    assert dcubed_config(PlanRequest(**bun, coupled_hands=0.0)).coupled_hands == 0.0
+    assert baseline_config(PlanRequest(**bun, method="mppi", coupled_hands=0.25)).coupled_hands == 0.25
+    check_request(PlanRequest(**bun, method="diffusion_es", coupled_hands=1.0))
+    for share, method in ((1.5, "dcubed"), (-0.5, "dcubed"), (float("nan"), "mppi"), (0.5, "grad_opt")):
+        with pytest.raises(InvalidRequest, match="coupled_hands"):
+            check_request(PlanRequest(**bun, method=method, coupled_hands=share))
+
+
 def test_the_mean_rolls_out_with_the_next_batch_and_changes_nothing():
     """Where the problem has room for B + 1, each predicted mean is rolled out with the next step's candidates
     instead of alone: the same trajectory, cost, rollouts and per-step record as a run with a mean problem of

@@ -133,6 +133,17 @@ def test_plan_goals_that_cannot_run_are_rejected_at_goal_time_with_the_demo_mess
     assert child.poll() is None, "the planner goes on serving"
 
 
+def test_a_start_up_plan_that_cannot_run_ends_an_exit_after_plan_planner_with_the_reason(python_child, tmp_path):
+    """--exit-after-plan with a typo (or an out-of-range coupled_hands) exits non-zero at once, saying why:
+    a script waiting for the planner to finish must not wait for a plan that will never come."""
+    for args, reason in ((["--task", "nope"], "unknown task 'nope'"),
+                         (["--task", "bun", "--coupled-hands", "1.5"], "coupled_hands is a share")):
+        child = python_child(CHILD, *args, "--exit-after-plan", "--output-dir", str(tmp_path))
+        assert child.wait(timeout=60) == 1, child.output()
+        assert "no plan to publish" in child.output() and reason in child.output()
+    assert not list(tmp_path.iterdir()), "nothing was planned, nothing written"
+
+
 def test_a_plan_process_ends_with_its_planner_when_the_planner_is_killed(python_child, tmp_path):
     child = python_child(CHILD, "--task", "flip", "--goal-index", "2", "--samples", "2", "--budget", "30",
                          "--output-dir", str(tmp_path), "--ros-args", "-p", "arch:=cpu")

@@ -32,6 +32,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--profile", help="quick (CPU) or paper (GPU) (parameter 'profile')")
     parser.add_argument("--budget", type=int, help="simulator rollouts, 0 = profile default (parameter 'budget')")
     parser.add_argument("--samples", type=int, help="D-Cubed candidates per step, 0 = profile default")
+    parser.add_argument("--coupled-hands", type=float,
+                        help="two-hand tasks (Bun, Rope, Dumpling): the share in [0, 1] of candidates whose hands move "
+                             "by one mirrored skill trajectory; -1 = the profile's (quick: D-Cubed 0.5, the "
+                             "baselines 0) (parameter 'coupled_hands')")
     parser.add_argument("--base", choices=["free", "fixed"],
                         help="free: the task's action space, the wrist's path on /dcubed/wrist_path; fixed: the "
                              "wrist held, fingers only, what a LEAP hand without an arm executes (parameter 'base')")
@@ -95,21 +99,24 @@ def make_node(overrides=None):
             self.action = ActionServer(self, PlanAction, self.p["action_name"], execute_callback=self._execute,
                                        goal_callback=self._on_goal,
                                        cancel_callback=self._on_cancel, callback_group=ReentrantCallbackGroup())
-            if self.p["plan_on_start"]:
-                self.jobs.put(Job(self._request_from(None)))
+            self.startup = Job(self._request_from(None)) if self.p["plan_on_start"] else None
+            if self.startup is not None:
+                self.jobs.put(self.startup)
             self.get_logger().info(f"planner up: task {self.p['task']} goal {self.p['goal_index']} "
                                    f"({self.p['method']}, {self.p['profile']} profile)")
 
         # ------------------------------------------------------------------ requests
         def _request_from(self, goal):
             p = self.p
+            coupled = None if float(p["coupled_hands"]) == -1.0 else float(p["coupled_hands"])  # -1: the profile's
             if goal is None:
                 return PlanRequest(p["task"], int(p["goal_index"]), p["method"], p["profile"], int(p["seed"]),
-                                   int(p["budget"]), p["arch"] or None, int(p["samples"]) or None, p["base"])
+                                   int(p["budget"]), p["arch"] or None, int(p["samples"]) or None, p["base"],
+                                   coupled_hands=coupled)
             return PlanRequest(goal.task or p["task"], int(goal.goal_index), goal.method or p["method"],
                                goal.profile or p["profile"], int(goal.seed), int(goal.budget) or int(p["budget"]),
                                p["arch"] or None, int(p["samples"]) or None, goal.base or p["base"],
-                               goal.goal_name, cloud_from_pointcloud2(goal.goal_cloud))
+                               goal.goal_name, cloud_from_pointcloud2(goal.goal_cloud), coupled)
 
         # ------------------------------------------------------------------ worker (one plan at a time)
         def _work(self):
@@ -254,21 +261,30 @@ def main(argv=None) -> int:
 
     overrides = {k: v for k, v in {"task": args.task, "goal_index": args.goal_index, "method": args.method,
                                    "profile": args.profile, "budget": args.budget, "samples": args.samples,
-                                   "base": args.base, "output_dir": args.output_dir}.items() if v is not None}
+                                   "coupled_hands": args.coupled_hands, "base": args.base, "output_dir": args.output_dir}.items() if v is not None}
     if args.no_plan_on_start:
         overrides["plan_on_start"] = False
     stop = lifecycle.init("planner", rest)  # a running optimisation is cancelled before ROS goes
     node = make_node(overrides)
-    published_at = None
+    published_at, failed = None, None
 
-    def done():  # --exit-after-plan: leave once the plan has been up (latched) for linger_s
-        nonlocal published_at
-        if not (args.exit_after_plan and node.published.is_set()):
+    def done():  # --exit-after-plan: leave once the plan has been up (latched) for linger_s, or has failed
+        nonlocal published_at, failed
+        if not args.exit_after_plan:
+            return False
+        startup = node.startup
+        if startup is not None and startup.done.is_set() and not node.published.is_set():
+            failed = startup.error or "the start-up plan was cancelled"
+            return True  # nothing will be published: waiting would hang whoever runs us
+        if not node.published.is_set():
             return False
         published_at = published_at or time.monotonic()
         return time.monotonic() - published_at > float(node.p["linger_s"])
 
     lifecycle.spin(node, stop, MultiThreadedExecutor(num_threads=4), finish=node.shutdown, until=done)
+    if failed:
+        print(f"planner: no plan to publish ({failed}); exiting (--exit-after-plan)", file=sys.stderr)
+        return 1
     return 0
 
 

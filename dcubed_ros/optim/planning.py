@@ -31,6 +31,8 @@ from .problem import Problem
 # then the reference of no motion
 DCUBED_VARIANTS = ("dcubed", "dcubed_raw", "dcubed_grad", "dcubed_strided")
 METHODS = DCUBED_VARIANTS + ("mppi", "skill_mppi", "diffusion_es", "ldm_guidance", "grad_opt", "hold_still")
+# methods with the two-hand `coupled_hands` option (latents.coupled_indices); a request may set it for these only
+COUPLING_METHODS = DCUBED_VARIANTS + ("mppi", "skill_mppi", "diffusion_es")
 # methods that roll out through the differentiable simulator: each such rollout is charged the profile's
 # optim.gradient_rollout_cost plain rollouts (measured by bench/bench_gradients.py), so budgets are compute
 GRADIENT_METHODS = ("dcubed_grad", "ldm_guidance", "grad_opt")
@@ -50,6 +52,7 @@ class PlanRequest:
     base: str = "free"  # free: the task's action space; fixed: the wrist held (what a LEAP hand with no arm can do)
     goal_name: str = ""  # an imported goal (sim/user_goals.py) instead of the stored goal goal_index
     goal_points: np.ndarray | None = None  # or a goal cloud (N, 3), task frame; one kind of goal only
+    coupled_hands: float | None = None  # two-hand tasks: share of candidates whose hands mirror; None = the profile's
 
     def goal_kind(self) -> str:
         return "cloud" if self.goal_points is not None else "name" if self.goal_name else "index"
@@ -122,6 +125,13 @@ def check_request(req: PlanRequest) -> PlanRequest:
     for name in ("budget", "samples"):
         if int(getattr(req, name) or 0) < 0:
             raise InvalidRequest(f"{name} must be 0 (the profile's default) or more, not {getattr(req, name)}")
+    if req.coupled_hands is not None:
+        share = float(req.coupled_hands)
+        if not 0.0 <= share <= 1.0:  # also NaN
+            raise InvalidRequest(f"coupled_hands is a share of the candidates in [0, 1], not {req.coupled_hands}")
+        if req.method not in COUPLING_METHODS:
+            raise InvalidRequest(f"method {req.method!r} has no coupled_hands setting (these do: "
+                                 f"{', '.join(COUPLING_METHODS)})")
     return req
 
 
@@ -258,6 +268,8 @@ def dcubed_config(req: PlanRequest):
     cfg = DCubedConfig(**optimiser_settings(req.method, req.profile))
     cfg.seed = req.seed
     cfg.samples = int(req.samples or cfg.samples)
+    if req.coupled_hands is not None:
+        cfg.coupled_hands = float(req.coupled_hands)
     budget = int(req.budget or cfg.default_budget)
     return cfg.fit_budget(budget) if budget else cfg
 
@@ -269,6 +281,8 @@ def baseline_config(req: PlanRequest):
     cfg = BASELINES[req.method][0](**optimiser_settings(req.method, req.profile))
     cfg.seed = req.seed
     cfg.samples = int(req.samples or cfg.samples)
+    if req.coupled_hands is not None:
+        cfg.coupled_hands = float(req.coupled_hands)
     cfg.budget = int(req.budget or cfg.budget)
     return cfg
 
