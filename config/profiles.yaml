@@ -41,7 +41,8 @@ quick:
                                #   + 8 where it spent 25), so D-Cubed spends the rollouts the baselines spend
       coupled_hands: 0.5       # two-hand tasks: half of every batch drives both hands by one mirrored skill trajectory
                                #   (a deviation, measured: Bun 0.031 -> 0.191 at 30, Rope and Dumpling level;
-                               #   docs/eval/README.md). Every method has the option; skill-MPPI measured worse with it
+                               #   docs/eval/README.md). Every method has the option; skill-MPPI measured worse with it,
+                               #   Diffusion-ES better
     # baselines get D-Cubed's budget (rollouts); each spends it in whole batches of `samples`
     mppi:
       samples: 30              # the paper's MPPI: 30 samples, a 15-step window receding over the 150 steps
@@ -62,6 +63,8 @@ quick:
       min_truncation: 1
       temperature: 0.1
       budget: 90
+      coupled_hands: 0.5       # measured better with it at 30 (Bun 0.014 -> 0.074, Rope 0.134 -> 0.190, Dumpling
+                               #   0.162 -> 0.180; docs/eval/README.md)
     dcubed_raw:                # ablation: the same sampler over a diffusion model of raw actions (no skills)
       samples: 8
       eval_steps: 10
