@@ -94,6 +94,23 @@ def test_a_two_hand_setting_leaves_the_one_hand_tasks_rows_as_they_are(monkeypat
     assert planning.settings_digest("dcubed", "quick", "bun") != before["bun"]
 
 
+def test_a_row_from_before_settings_were_recorded_is_stale_once_its_method_couples_hands(monkeypatch):
+    """Rows without a digest were run before the two-hand settings existed (coupled_hands off): they stay
+    current where the method still leaves them off, and on a one-hand task; not on a two-hand task once the
+    method turns one on (Diffusion-ES's first Bun rows are not of its coupled setting)."""
+    from dcubed_ros.optim.evaluate import current_digests, key_of
+    from dcubed_ros.optim import planning
+
+    real = planning.optimiser_settings
+    off = lambda m, p: {k: v for k, v in real(m, p).items() if k != "coupled_hands"}
+    old = [_row("diffusion_es", task, 0, 0.3) for task in ("bun", "flip")]  # no "settings": from before digests
+    for settings, stale in ((off, set()), (lambda m, p: {**off(m, p), "coupled_hands": 0.5}, {"bun"})):
+        monkeypatch.setattr(planning, "optimiser_settings", settings)
+        digests = current_digests()
+        found = {r["task"] for r in old if key_of(r, digests).settings != digests("diffusion_es", "quick", r["task"])}
+        assert found == stale
+
+
 def test_wrap_is_also_tabled_relative_to_holding_still():
     """On Wrap the dough's settling alone scores most of the normalised improvement: the table also gives each
     method's gain over holding still on the same goal, max(0, (d_hold - dT) / d_hold)."""

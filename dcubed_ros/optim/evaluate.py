@@ -209,10 +209,11 @@ def load_results(path) -> list[dict]:
 
 def key_of(row: dict, digests=None) -> RunKey:
     """The row's key. With `digests` (current_digests), a row from before settings were recorded is taken to
-    be of the current settings (it is, unless a later change re-marked it: see docs/eval/README.md)."""
+    be of the current settings without the two-hand ones (planning.TWO_HAND_SETTINGS), which came later: such
+    a row is current unless its method has since turned one on for its (two-hand) task."""
     key = RunKey(*(row.get(f, "") for f in RunKey.__dataclass_fields__))
     if digests is not None and not key.settings:
-        key = replace(key, settings=digests(key.method, key.profile, key.task))
+        key = replace(key, settings=digests(key.method, key.profile, key.task, without_two_hand=True))
     return key
 
 
@@ -223,13 +224,14 @@ def current_digests():
 
     cache = {}
 
-    def digest(method, profile, task=None):
-        if (method, profile, task) not in cache:
+    def digest(method, profile, task=None, without_two_hand=False):
+        key = (method, profile, task, without_two_hand)
+        if key not in cache:
             try:
-                cache[method, profile, task] = settings_digest(method, profile, task)
+                cache[key] = settings_digest(method, profile, task, without_two_hand)
             except (ValueError, KeyError, FileNotFoundError):
-                cache[method, profile, task] = None
-        return cache[method, profile, task]
+                cache[key] = None
+        return cache[key]
 
     return digest
 
