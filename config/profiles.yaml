@@ -42,7 +42,7 @@ quick:
       coupled_hands: 0.5       # two-hand tasks: half of every batch drives both hands by one mirrored skill trajectory
                                #   (a deviation, measured: Bun 0.031 -> 0.191 at 30, Rope and Dumpling level;
                                #   docs/eval/README.md). Every method has the option; skill-MPPI measured worse with it,
-                               #   Diffusion-ES better
+                               #   Diffusion-ES and MPPI better
     # baselines get D-Cubed's budget (rollouts); each spends it in whole batches of `samples`
     mppi:
       samples: 30              # the paper's MPPI: 30 samples, a 15-step window receding over the 150 steps
@@ -50,6 +50,8 @@ quick:
       noise_sigma: 0.5
       temperature: 0.1         # relative to the batch's cost spread
       budget: 90               # 3 iterations
+      coupled_hands: 0.5       # measured better with it at 30 (Bun 0.020 -> 0.043; Rope, Dumpling within -0.005;
+                               #   docs/eval/README.md)
     skill_mppi:
       samples: 30              # over skill latents: horizon 15 skills = the whole task
       horizon: 15
