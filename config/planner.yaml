@@ -9,7 +9,7 @@ planner:
     budget: 0                  # simulator rollouts; 0 = the profile's default (config/profiles.yaml: optim)
     samples: 0                 # D-Cubed candidates per reverse step; 0 = the profile's default
     coupled_hands: -1.0        # two-hand tasks: share in [0, 1] of candidates whose hands move by one mirrored
-                               # skill trajectory (docs/eval/README.md); -1 = the profile's (quick: D-Cubed 0.5)
+                               # skill trajectory (docs/eval/README.md); -1 = the profile's (quick: 0.5, skill-MPPI 0)
     base: free                 # free: the task's action space (the benchmark's; the wrist's path goes to
                                # wrist_path_topic); fixed: the wrist held, fingers only (single-hand tasks):
                                # what a LEAP hand without an arm executes is exactly what was planned

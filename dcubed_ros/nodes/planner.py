@@ -34,8 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--samples", type=int, help="D-Cubed candidates per step, 0 = profile default")
     parser.add_argument("--coupled-hands", type=float,
                         help="two-hand tasks (Bun, Rope, Dumpling): the share in [0, 1] of candidates whose hands move "
-                             "by one mirrored skill trajectory; -1 = the profile's (quick: D-Cubed 0.5, the "
-                             "baselines 0) (parameter 'coupled_hands')")
+                             "by one mirrored skill trajectory; -1 = the profile's (quick: 0.5 for D-Cubed, Diffusion-ES "
+                             "and MPPI, 0 for skill-MPPI) (parameter 'coupled_hands')")
     parser.add_argument("--base", choices=["free", "fixed"],
                         help="free: the task's action space, the wrist's path on /dcubed/wrist_path; fixed: the "
                              "wrist held, fingers only, what a LEAP hand without an arm executes (parameter 'base')")
@@ -261,7 +261,8 @@ def main(argv=None) -> int:
 
     overrides = {k: v for k, v in {"task": args.task, "goal_index": args.goal_index, "method": args.method,
                                    "profile": args.profile, "budget": args.budget, "samples": args.samples,
-                                   "coupled_hands": args.coupled_hands, "base": args.base, "output_dir": args.output_dir}.items() if v is not None}
+                                   "coupled_hands": args.coupled_hands, "base": args.base,
+                                   "output_dir": args.output_dir}.items() if v is not None}
     if args.no_plan_on_start:
         overrides["plan_on_start"] = False
     stop = lifecycle.init("planner", rest)  # a running optimisation is cancelled before ROS goes
