@@ -277,6 +277,33 @@ def test_a_plan_request_sets_coupled_hands_for_the_methods_that_have_it_and_refu
             check_request(PlanRequest(**bun, method=method, coupled_hands=share))
 
 
+def test_restarts_split_the_budget_into_independent_runs_and_return_the_best_of_all():
+    """restarts: the first run is the one the split budget alone makes, the next ones search afresh (another
+    seed), steps are numbered on through them, and the lowest-cost trajectory of all is returned."""
+    skills = load_skills("quick")
+    cfg = DCubedConfig(samples=2, eval_steps=2, seed=3, start="samples", fill_budget=True).fit_budget(6)
+    split = DCubedConfig(samples=2, eval_steps=2, seed=3, start="samples", fill_budget=True, restarts=3).fit_budget(18)
+    assert (split.eval_steps, split.first_samples, split.budget()) == (cfg.eval_steps, cfg.first_samples, 18)
+    quick = DCubedConfig(samples=8, start="samples", fill_budget=True, run_budget=30)
+    assert [quick.fit_budget(b).restarts for b in (30, 59, 60, 90)] == [1, 1, 2, 3]
+    assert quick.first_samples == 13 and quick.budget() == 90  # three of the budget-30 run
+    one, three = CountingToy(cfg.first_batch()), CountingToy(cfg.first_batch())
+    res1 = DCubed(skills, one, None, cfg).run()
+    seen = []
+    res3 = DCubed(skills, three, None, split).run(progress=seen.append)
+    n = len(one.seen)
+    assert len(three.seen) == 3 * n and all(np.array_equal(a, b) for a, b in zip(one.seen, three.seen[:n]))
+    assert not np.allclose(three.seen[0], three.seen[n])  # the second run draws its own first batch
+    assert res3.evaluations == 3 * res1.evaluations == seen[-1].evaluations
+    assert [r.step for r in seen] == list(range(1, len(seen) + 1)) and seen[-1].total_steps == len(seen)
+    every = np.concatenate([np.abs(b).mean(axis=(1, 2)) for b in three.seen])
+    assert res3.cost == pytest.approx(every.min()) and res3.cost <= res1.cost
+    stopped = DCubed(skills, CountingToy(cfg.first_batch()), None, split).run(should_stop=lambda: True)
+    assert stopped.cancelled and len(stopped.history) == 1
+    with pytest.raises(ValueError, match="restarts"):
+        DCubedConfig(restarts=0)
+
+
 def test_the_mean_rolls_out_with_the_next_batch_and_changes_nothing():
     """Where the problem has room for B + 1, each predicted mean is rolled out with the next step's candidates
     instead of alone: the same trajectory, cost, rollouts and per-step record as a run with a mean problem of

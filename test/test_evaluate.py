@@ -111,6 +111,18 @@ def test_a_row_from_before_settings_were_recorded_is_stale_once_its_method_coupl
         assert found == stale
 
 
+def test_a_run_budget_re_marks_the_rows_of_the_budgets_it_splits_and_no_others(monkeypatch):
+    """D-Cubed's run_budget enters a row's digest as the restarts it makes at the row's budget: turning on 30
+    re-runs the budget-90 cells (3 runs) and keeps the budget-30 rows (one run, as before)."""
+    from dcubed_ros.optim import planning
+
+    real = planning.optimiser_settings
+    plain = {b: planning.settings_digest("dcubed", "quick", "flip", budget=b) for b in (30, 60, 90)}
+    monkeypatch.setattr(planning, "optimiser_settings", lambda m, p: {**real(m, p), "run_budget": 30})
+    split = {b: planning.settings_digest("dcubed", "quick", "flip", budget=b) for b in (30, 60, 90)}
+    assert split[30] == plain[30] and split[60] != plain[60] and split[90] != plain[90] and split[60] != split[90]
+
+
 def test_wrap_is_also_tabled_relative_to_holding_still():
     """On Wrap the dough's settling alone scores most of the normalised improvement: the table also gives each
     method's gain over holding still on the same goal, max(0, (d_hold - dT) / d_hold)."""

@@ -48,6 +48,12 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   candidates keep a trajectory per hand, read in the same mirrored frame. A squeeze from both sides (Bun,
   Dumpling) is then one sample's motion, where independent hands need two samples that happen to agree.
 
+* `restarts` / `run_budget` (measured in docs/eval/README.md) -- the budget is split into that many
+  independent runs (run_budget: as many of at least that budget as fit); the first is the run a budget of
+  budget / restarts makes, the others' seeds are derived (stream_seed), and the lowest-cost trajectory of all
+  is returned. One long run at a CPU's budget keeps refining its first batch's best (at 90 rollouts, K = 10
+  evaluations 11 steps apart leave the samples little room); several short ones each search afresh.
+
 `schedule: strided` keeps the old sampler for the ablation: K Gaussian jumps between K of the N steps (DDPM
 respacing), which at small K collapses the LDM's samples towards the mean (latent RMS 0.27 at K = 3 against
 0.84 for all 200 steps).
@@ -63,8 +69,16 @@ import torch
 from .latents import coupled_indices, latents_to_actions, latents_to_actions_torch, mirrors_second_hand
 
 SCHEDULES = ("full", "strided")
+# random streams of a run besides its own (seed): the first batch's extra samples, its prior samples, restart r
+EXTRA_STREAM, IID_STREAM, RESTART_STREAM = 1, 2, 3
 STARTS = ("noise", "samples")
 SCORES = ("noisy", "x0")
+
+
+def stream_seed(seed: int, stream: int) -> int:
+    """The seed of one of a run's other random streams. torch's CPU generator keeps only a seed's low 32 bits,
+    so seed + 2^32 (what this used to be) gave the run's own stream again: derived seeds must differ there."""
+    return int(np.random.SeedSequence([seed, stream]).generate_state(1)[0])
 
 
 @dataclass
@@ -104,6 +118,8 @@ class DCubedConfig:
     # Two-hand tasks: this share of every batch's candidates move both hands by one skill trajectory, the second
     # hand's mirrored (see the module doc); the others keep a trajectory per hand. 0 = off (the paper).
     coupled_hands: float = 0.0
+    restarts: int = 1  # independent runs the budget is split into; the lowest-cost trajectory of all is returned
+    run_budget: int = 0  # fit_budget: restarts = budget // run_budget runs (at least 1); 0 = restarts as given
 
     def __post_init__(self):
         if self.schedule not in SCHEDULES:
@@ -133,6 +149,9 @@ class DCubedConfig:
             raise ValueError("dcubed: the strided schedule scores the latents as they are (score: noisy)")
         if not 0.0 <= self.coupled_hands <= 1.0:
             raise ValueError(f"dcubed: coupled_hands is a share of the candidates in [0, 1] (got {self.coupled_hands})")
+        if self.restarts < 1 or self.run_budget < 0:
+            raise ValueError(f"dcubed: restarts must be >= 1 and run_budget >= 0 (got {self.restarts}, "
+                             f"{self.run_budget})")
 
     def guided(self, k: int, total: int) -> bool:
         """Whether evaluation k of `total` (1-based) guides the samples of the next step."""
@@ -168,7 +187,11 @@ class DCubedConfig:
 
     def fit_budget(self, budget: int):
         """Set K for a budget of rollouts (the most evaluations of B that fit); with fill_budget and start:
-        samples the first evaluation then takes the rollouts left over."""
+        samples the first evaluation then takes the rollouts left over. With restarts, each run gets
+        budget // restarts; with run_budget, restarts are as many runs of at least run_budget as fit."""
+        if self.run_budget:
+            self.restarts = max(1, budget // self.run_budget)
+        budget //= self.restarts
         self.first_samples = 0
         filling = self.fill_budget and self.start == "samples"
         reserved = max(0, round(self.first_share * budget) - self.samples) if filling else 0
@@ -178,8 +201,8 @@ class DCubedConfig:
         return self
 
     def budget(self) -> int:
-        """Rollouts of this configuration as it stands."""
-        return self.rollouts(self.eval_steps)
+        """Rollouts of this configuration as it stands (all its restarts)."""
+        return self.restarts * self.rollouts(self.eval_steps)
 
 
 @dataclass
@@ -280,19 +303,30 @@ class DCubed:
         """Run the optimisation. `progress(record)` is called after every evaluation; `should_stop()`
         returning True ends it after the current one (the best so far is returned)."""
         cfg = self.cfg
-        self._gen = torch.Generator(device=self.skills.device).manual_seed(cfg.seed)
         self._shape = (cfg.samples, self.n_hands, self.skills.n_latents, self.skills.latent_dim)
         self._best = (None, np.inf)  # the lowest-cost latents evaluated (sample or mean) and their cost
-        self._mu_best, self._c_best, self._evaluations, self._gradient_rollouts = None, np.inf, 0, 0
+        self._evaluations, self._gradient_rollouts = 0, 0
         self._history, self._start = [], time.perf_counter()
-        self._pending_mean = None  # a mean whose rollout waits for the next batch (see _select)
         walk = self._strided if cfg.schedule == "strided" else self._full
-        cancelled = walk(progress, should_stop)
-        if self._pending_mean is not None:  # cancelled with a mean not rolled out yet: roll it out alone
-            self._settle_pending_mean()
+        best_mean, cancelled = (None, np.inf), False
+        for r in range(cfg.restarts):
+            if r and should_stop is not None and should_stop():
+                cancelled = True  # asked to stop during the last evaluation of the run before
+                break
+            self._restart, self._seed = r, stream_seed(cfg.seed, RESTART_STREAM + r - 1) if r else cfg.seed
+            self._gen = torch.Generator(device=self.skills.device).manual_seed(self._seed)
+            self._mu_best, self._c_best = None, np.inf
+            self._pending_mean = None  # a mean whose rollout waits for the next batch (see _select)
+            cancelled = walk(progress, should_stop)
+            if self._pending_mean is not None:  # cancelled with a mean not rolled out yet: roll it out alone
+                self._settle_pending_mean()
+            if self._mu_best is not None and self._c_best < best_mean[1]:
+                best_mean = (self._mu_best, self._c_best)
+            if cancelled:
+                break
         z, c = self._best
-        if not cfg.return_best_evaluated and self._mu_best is not None:  # the paper's decode(mu_best)
-            z, c = self._mu_best, self._c_best
+        if not cfg.return_best_evaluated and best_mean[0] is not None:  # the paper's decode(mu_best)
+            z, c = best_mean
         return Result(self.actions(z)[0], c, self._evaluations, self._history, cancelled, self._gradient_rollouts,
                       cfg.gradient_cost)
 
@@ -307,14 +341,14 @@ class DCubed:
             # Samples beyond B come from a generator of their own: the first B are those a run of B alone
             # draws, and where none of the extra ones is best the run goes on as that run would.
             extra = cfg.first_batch() - cfg.samples
-            extra_gen = torch.Generator(device=sk.device).manual_seed(cfg.seed + 2 ** 32) if extra > 0 else None
+            extra_gen = torch.Generator(device=sk.device).manual_seed(stream_seed(self._seed, EXTRA_STREAM)) if extra > 0 else None
             if extra_gen is not None:
                 z = self._couple(torch.cat([z, self._noise(extra, extra_gen)]))
             for i in range(top, -1, -1):
                 z = self._ancestral(z, i, extra_gen)
             n_iid = cfg.first_iid_count()
             if n_iid:  # the last n_iid candidates are the VAE prior's instead (their own generator again)
-                iid_gen = torch.Generator(device=sk.device).manual_seed(cfg.seed + 2 ** 33)
+                iid_gen = torch.Generator(device=sk.device).manual_seed(stream_seed(self._seed, IID_STREAM))
                 z[len(z) - n_iid:] = self._noise(n_iid, iid_gen)
                 z = self._couple(z)
             taus = [0] + evaluation_steps(sk.n_steps, cfg.eval_steps - 1, cfg.restart_step)
@@ -437,7 +471,9 @@ class DCubed:
         return False
 
     def _report(self, k, i, total, progress):
+        """Record evaluation k of a run of `total` (numbered on through the restarts)."""
         reported = self._best[1] if self.cfg.return_best_evaluated or self._mu_best is None else self._c_best
+        k, total = k + self._restart * total, total * self.cfg.restarts
         record = StepRecord(k, int(i), self._evaluations, reported, self._current, self._batch_best,
                             time.perf_counter() - self._start, total,
                             max(0.0, 1.0 - reported / max(self.problem.d0_in_loop, 1e-12)))

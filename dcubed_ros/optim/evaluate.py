@@ -213,7 +213,8 @@ def key_of(row: dict, digests=None) -> RunKey:
     a row is current unless its method has since turned one on for its (two-hand) task."""
     key = RunKey(*(row.get(f, "") for f in RunKey.__dataclass_fields__))
     if digests is not None and not key.settings:
-        key = replace(key, settings=digests(key.method, key.profile, key.task, without_two_hand=True))
+        key = replace(key, settings=digests(key.method, key.profile, key.task, without_two_hand=True,
+                                            budget=key.budget))
     return key
 
 
@@ -224,11 +225,11 @@ def current_digests():
 
     cache = {}
 
-    def digest(method, profile, task=None, without_two_hand=False):
-        key = (method, profile, task, without_two_hand)
+    def digest(method, profile, task=None, without_two_hand=False, budget=None):
+        key = (method, profile, task, without_two_hand, budget)
         if key not in cache:
             try:
-                cache[key] = settings_digest(method, profile, task, without_two_hand)
+                cache[key] = settings_digest(method, profile, task, without_two_hand, budget)
             except (ValueError, KeyError, FileNotFoundError):
                 cache[key] = None
         return cache[key]
@@ -251,7 +252,7 @@ def current_rows(rows: list[dict]) -> tuple[list[dict], int]:
                 versions[at] = goals.version(*at)
             except FileNotFoundError:
                 versions[at] = None
-        current = digests(r["method"], r["profile"], r["task"])
+        current = digests(r["method"], r["profile"], r["task"], budget=r["budget"])
         if r.get("goals", "") == versions[at] and key_of(r, digests).settings == current:
             kept.append(r)
     return kept, len(rows) - len(kept)
@@ -308,7 +309,7 @@ def evaluate(methods, tasks, goals, seeds, budget: int, profile: str = "quick", 
     from ..sim.goals import version
 
     goal_files = {t: version(t, profile) for t in tasks}
-    todo = [RunKey(m, t, g, s, budget, samples, profile, goal_files[t], digests(m, profile, t))
+    todo = [RunKey(m, t, g, s, budget, samples, profile, goal_files[t], digests(m, profile, t, budget=budget))
             for s in seeds for g in goals for t in tasks for m in methods]
     todo = [k for k in todo if k not in done]
     units = work_units(todo, together)

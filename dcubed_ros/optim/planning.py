@@ -160,18 +160,25 @@ def optimiser_settings(method: str, profile: str) -> dict:
 TWO_HAND_SETTINGS = ("coupled_hands",)
 
 
-def settings_digest(method: str, profile: str, task: str | None = None, without_two_hand: bool = False) -> str:
+def settings_digest(method: str, profile: str, task: str | None = None, without_two_hand: bool = False,
+                    budget: int | None = None) -> str:
     """A short digest of `method`'s settings in `profile` (optimiser_settings): evaluation rows record it, so a
     changed setting makes the old rows another measurement instead of mixing with the new ones. The default
     budget is left out: a row keys the budget it ran at on its own. With `task`, the settings that task does
     not read are left out too (TWO_HAND_SETTINGS on a one-hand task); `without_two_hand` leaves them out for
-    every task (the settings as they were before those existed)."""
+    every task (the settings as they were before those existed). With `budget`, D-Cubed's run_budget enters
+    as the restarts it makes at that budget, and not at all where it makes one run (budget 30 of run_budget
+    30 is the run without it)."""
     import hashlib
 
     unread = ("budget", "default_budget")
     if without_two_hand or (task is not None and get_task(task).n_hands < 2):
         unread += TWO_HAND_SETTINGS
     settings = {k: v for k, v in optimiser_settings(method, profile).items() if k not in unread}
+    if budget and settings.get("run_budget"):
+        restarts = max(1, int(budget) // int(settings.pop("run_budget")))
+        if restarts > 1:
+            settings["restarts"] = restarts
     text = json.dumps(settings, sort_keys=True, default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:10]
 
