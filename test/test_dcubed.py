@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from dcubed_ros.optim.dcubed import DCubed, DCubedConfig, evaluation_steps, strided_schedule
+from dcubed_ros.optim.dcubed import IID_STREAM, DCubed, DCubedConfig, evaluation_steps, stream_seed, strided_schedule
 from dcubed_ros.optim.problem import Problem
 from dcubed_ros.skills.pretrained import load_skills
 
@@ -223,8 +223,11 @@ def test_the_first_batch_can_mix_in_the_vae_prior():
     res = DCubed(skills, toy, None, mixed).run()
     assert [len(a) for a in toy.seen] == [5, 3, 4] and res.evaluations == 12
     np.testing.assert_allclose(toy.seen[0][:3], plain_first(skills), atol=1e-5)
-    iid = torch.randn((2, 1, skills.n_latents, skills.latent_dim), generator=torch.Generator().manual_seed(4 + 2 ** 33))
+    shape = (2, 1, skills.n_latents, skills.latent_dim)
+    iid = torch.randn(shape, generator=torch.Generator().manual_seed(stream_seed(4, IID_STREAM)))
     np.testing.assert_allclose(toy.seen[0][3:], skills.decode(iid.reshape(-1, *iid.shape[2:])).numpy(), atol=1e-5)
+    # a stream of its own: not the run's (torch keeps a seed's low 32 bits, so 4 + 2^32 would have been)
+    assert not torch.equal(iid, torch.randn(shape, generator=torch.Generator().manual_seed(4)))
     assert DCubedConfig(samples=3, start="samples", first_iid=9).first_iid_count() == 3  # at most the whole batch
     with pytest.raises(ValueError, match="first_iid"):
         DCubedConfig(first_iid=2)  # the paper's start has no first batch of clean samples
