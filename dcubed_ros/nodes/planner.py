@@ -33,9 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--budget", type=int, help="simulator rollouts, 0 = profile default (parameter 'budget')")
     parser.add_argument("--samples", type=int, help="D-Cubed candidates per step, 0 = profile default")
     parser.add_argument("--coupled-hands", type=float,
-                        help="two-hand tasks (Bun, Rope, Dumpling): the share in [0, 1] of candidates whose hands move "
-                             "by one mirrored skill trajectory; -1 = the profile's (quick: 0.5 for D-Cubed, Diffusion-ES "
-                             "and MPPI, 0 for skill-MPPI) (parameter 'coupled_hands')")
+                        help="two-hand tasks (Bun, Rope, Dumpling): the share in [0, 1] of candidates whose hands "
+                             "move by one mirrored skill trajectory; -1 = the profile's (quick: 0.5 for D-Cubed, "
+                             "Diffusion-ES and MPPI, 0 for skill-MPPI) (parameter 'coupled_hands')")
     parser.add_argument("--base", choices=["free", "fixed"],
                         help="free: the task's action space, the wrist's path on /dcubed/wrist_path; fixed: the "
                              "wrist held, fingers only, what a LEAP hand without an arm executes (parameter 'base')")

@@ -341,7 +341,9 @@ class DCubed:
             # Samples beyond B come from a generator of their own: the first B are those a run of B alone
             # draws, and where none of the extra ones is best the run goes on as that run would.
             extra = cfg.first_batch() - cfg.samples
-            extra_gen = torch.Generator(device=sk.device).manual_seed(stream_seed(self._seed, EXTRA_STREAM)) if extra > 0 else None
+            extra_gen = None
+            if extra > 0:
+                extra_gen = torch.Generator(device=sk.device).manual_seed(stream_seed(self._seed, EXTRA_STREAM))
             if extra_gen is not None:
                 z = self._couple(torch.cat([z, self._noise(extra, extra_gen)]))
             for i in range(top, -1, -1):
