@@ -268,7 +268,15 @@ def test_coupled_candidates_move_the_second_hand_as_the_mirror_image_of_the_firs
 def test_a_plan_request_sets_coupled_hands_for_the_methods_that_have_it_and_refuses_it_elsewhere():
     """The planner's coupled_hands parameter reaches D-Cubed's and a baseline's settings; unset, the profile's
     stands; outside [0, 1], or for a method without the option, the request is refused before anything runs."""
-    from dcubed_ros.optim.planning import InvalidRequest, PlanRequest, baseline_config, check_request, dcubed_config
+    from dataclasses import fields
+
+    from dcubed_ros.optim.baselines import BASELINES
+    from dcubed_ros.optim.planning import (COUPLING_METHODS, DCUBED_VARIANTS, METHODS, InvalidRequest, PlanRequest,
+                                           baseline_config, check_request, dcubed_config)
+
+    # the cheap list check_request reads is the methods whose settings have the option
+    config_of = {m: DCubedConfig if m in DCUBED_VARIANTS else BASELINES[m][0] for m in METHODS}
+    assert set(COUPLING_METHODS) == {m for m, c in config_of.items() if "coupled_hands" in {f.name for f in fields(c)}}
 
     bun = dict(task="bun", goal_index=0, budget=30)
     assert dcubed_config(PlanRequest(**bun)).coupled_hands == 0.5  # the quick profile's

@@ -75,6 +75,11 @@ STARTS = ("noise", "samples")
 SCORES = ("noisy", "x0")
 
 
+def restarts_for(budget: int, run_budget: int) -> int:
+    """How many runs of at least run_budget rollouts a budget makes (at least one): DCubedConfig.run_budget."""
+    return max(1, int(budget) // int(run_budget))
+
+
 def stream_seed(seed: int, stream: int) -> int:
     """The seed of one of a run's other random streams. torch's CPU generator keeps only a seed's low 32 bits,
     so seed + 2^32 (what this used to be) gave the run's own stream again: derived seeds must differ there."""
@@ -190,7 +195,7 @@ class DCubedConfig:
         samples the first evaluation then takes the rollouts left over. With restarts, each run gets
         budget // restarts; with run_budget, restarts are as many runs of at least run_budget as fit."""
         if self.run_budget:
-            self.restarts = max(1, budget // self.run_budget)
+            self.restarts = restarts_for(budget, self.run_budget)
         budget //= self.restarts
         self.first_samples = 0
         filling = self.fill_budget and self.start == "samples"
@@ -344,7 +349,6 @@ class DCubed:
             extra_gen = None
             if extra > 0:
                 extra_gen = torch.Generator(device=sk.device).manual_seed(stream_seed(self._seed, EXTRA_STREAM))
-            if extra_gen is not None:
                 z = self._couple(torch.cat([z, self._noise(extra, extra_gen)]))
             for i in range(top, -1, -1):
                 z = self._ancestral(z, i, extra_gen)

@@ -176,7 +176,9 @@ def settings_digest(method: str, profile: str, task: str | None = None, without_
         unread += TWO_HAND_SETTINGS
     settings = {k: v for k, v in optimiser_settings(method, profile).items() if k not in unread}
     if budget and settings.get("run_budget"):
-        restarts = max(1, int(budget) // int(settings.pop("run_budget")))
+        from .dcubed import restarts_for
+
+        restarts = restarts_for(budget, settings.pop("run_budget"))
         if restarts > 1:
             settings["restarts"] = restarts
     text = json.dumps(settings, sort_keys=True, default=str)
