@@ -14,11 +14,6 @@ DESCRIPTION = (
     "The bus is a real serial port (--port /dev/ttyUSB0) or the simulated bus (--port sim:). "
     "Parameters: config/leap_driver.yaml (pass with --ros-args --params-file)."
 )
-NUMERIC = ("baudrate", "control_rate_hz", "kp", "ki", "kd", "side_gain_scale", "current_limit_ma",
-           "max_joint_speed_rad_s", "goal_tolerance_rad", "goal_time_tolerance_s", "stale_stamp_tolerance_s",
-           "return_delay_us", "latency_timer_ms", "bus_watchdog_ms", "error_poll_hz", "reconnect_period_s",
-           "log_summary_period_s", "temperature_poll_hz", "temperature_warn_margin_c", "temperature_derate_margin_c",
-           "temperature_derate_current_ma", "temperature_hysteresis_c")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,7 +57,6 @@ def make_node(overrides=None, context=None):
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from rcl_interfaces.msg import ParameterDescriptor
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from sensor_msgs.msg import JointState
     from std_srvs.srv import SetBool, Trigger
@@ -74,6 +68,7 @@ def make_node(overrides=None, context=None):
     from dcubed_ros.bus.leap_client import HandConfig, LeapHandClient
     from dcubed_ros.bus.thermal import ThermalConfig
     from dcubed_ros.hand import JOINT_NAMES, NUM_JOINTS, joint_names
+    from dcubed_ros.nodes import parameters
 
     Result = ExecuteTrajectory.Result
     LEVELS = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN, "error": DiagnosticStatus.ERROR}
@@ -82,10 +77,7 @@ def make_node(overrides=None, context=None):
         def __init__(self):
             super().__init__("leap_driver", context=context,
                              parameter_overrides=[Parameter(k, value=v) for k, v in (overrides or {}).items()])
-            for name, value in _defaults().items():
-                desc = ParameterDescriptor(dynamic_typing=name in NUMERIC)
-                self.declare_parameter(name, value, desc)
-            p = {name: self.get_parameter(name).value for name in _defaults()}
+            p = parameters.declare(self, _defaults())  # a ParameterError before the bus is opened
             self.p = p
             self.side = str(p["side"])
             self.names = joint_names(self.side)
@@ -330,6 +322,7 @@ def main(argv=None) -> int:
 
     from dcubed_ros.bus.errors import BusError
     from dcubed_ros.nodes import lifecycle
+    from dcubed_ros.nodes.parameters import ParameterError
 
     overrides = {}
     if args.port:
@@ -339,10 +332,10 @@ def main(argv=None) -> int:
     stop = lifecycle.init("leap_driver", rest)  # the control loop stops (the hand holds) before ROS goes
     try:
         node = make_node(overrides)
-    except BusError as e:
+    except (BusError, ParameterError) as e:
         print(f"leap_driver: {e}", file=sys.stderr)
         rclpy.try_shutdown()
-        return 1
+        return 2 if isinstance(e, ParameterError) else 1
     lifecycle.spin(node, stop, MultiThreadedExecutor(num_threads=4), finish=node.shutdown)
     return 0
 

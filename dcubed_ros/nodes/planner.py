@@ -64,6 +64,7 @@ def make_node(overrides=None):
 
     from dcubed_msgs.action import Plan as PlanAction
     from dcubed_msgs.msg import OptimisationProgress
+    from dcubed_ros.nodes import parameters
     from dcubed_ros.optim.plan_process import plan_in_subprocess
     from dcubed_ros.optim.planning import InvalidRequest, PlanRequest, check_request, wrist_paths
     from dcubed_ros.sim.user_goals import GoalError, cloud_from_pointcloud2
@@ -82,9 +83,7 @@ def make_node(overrides=None):
             super().__init__("planner")
             defaults = _defaults()
             defaults.update(overrides or {})
-            for name, value in defaults.items():
-                self.declare_parameter(name, value)
-            self.p = {name: self.get_parameter(name).value for name in defaults}
+            self.p = parameters.declare(self, defaults)  # a ParameterError before anything starts
             latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self.traj_pub = self.create_publisher(JointTrajectory, self.p["trajectory_topic"], latched)
@@ -255,9 +254,11 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     # parse_known_args: ROS arguments (--ros-args ...) are not ours to reject.
     args, rest = build_parser().parse_known_args(argv)
+    import rclpy
     from rclpy.executors import MultiThreadedExecutor
 
     from dcubed_ros.nodes import lifecycle
+    from dcubed_ros.nodes.parameters import ParameterError
 
     overrides = {k: v for k, v in {"task": args.task, "goal_index": args.goal_index, "method": args.method,
                                    "profile": args.profile, "budget": args.budget, "samples": args.samples,
@@ -266,7 +267,12 @@ def main(argv=None) -> int:
     if args.no_plan_on_start:
         overrides["plan_on_start"] = False
     stop = lifecycle.init("planner", rest)  # a running optimisation is cancelled before ROS goes
-    node = make_node(overrides)
+    try:
+        node = make_node(overrides)
+    except ParameterError as e:
+        print(f"planner: {e}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
     published_at, failed = None, None
 
     def done():  # --exit-after-plan: leave once the plan has been up (latched) for linger_s, or has failed

@@ -17,8 +17,6 @@ DESCRIPTION = (
     "SIGINT/SIGTERM finish the file; a crash leaves it readable up to its last chunk. "
     "Parameters: config/recorder.yaml (pass with --ros-args --params-file)."
 )
-NUMERIC = ("max_bytes", "max_duration_s", "flush_interval_s", "chunk_size", "discovery_period_s", "depth",
-           "goal")  # (the goal index may come as a number: -p goal:=3)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,18 +42,16 @@ def make_node(overrides=None, context=None):
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from rclpy.event_handler import SubscriptionEventCallbacks
-    from rcl_interfaces.msg import ParameterDescriptor
 
     from dcubed_ros.logs import RunWriter, default_run_name, message_class, normalize_type
     from dcubed_ros.logs import qos as qos_mod
+    from dcubed_ros.nodes import parameters
 
     class Recorder(Node):
         def __init__(self):
             super().__init__("recorder", context=context,
                              parameter_overrides=[Parameter(k, value=v) for k, v in (overrides or {}).items()])
-            for name, value in _defaults().items():
-                self.declare_parameter(name, value, ParameterDescriptor(dynamic_typing=name in NUMERIC))
-            p = {name: self.get_parameter(name).value for name in _defaults()}
+            p = parameters.declare(self, _defaults())  # a ParameterError before any file is opened
             self.p = p
             topics = [str(t) for t in (p["topics"] or []) if str(t)]
             types = [str(t) for t in (p["types"] or [])]

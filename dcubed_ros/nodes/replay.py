@@ -16,7 +16,6 @@ DESCRIPTION = (
     "topics with their original types and timing, scaled by --rate, optionally looping and limited to "
     "some topics. Parameters: config/replay.yaml (pass with --ros-args --params-file)."
 )
-NUMERIC = ("rate", "wait_for_subscribers_s", "linger_s")
 EXIT_BAD_LOG = 1
 EXIT_USAGE = 2
 
@@ -44,18 +43,16 @@ def make_node(overrides=None, context=None):
     of ``reader`` (a ``LogReader``)."""
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from rcl_interfaces.msg import ParameterDescriptor
 
     from dcubed_ros.logs import message_class
     from dcubed_ros.logs import qos as qos_mod
+    from dcubed_ros.nodes import parameters
 
     class Replay(Node):
         def __init__(self):
             super().__init__("replay", context=context,
                              parameter_overrides=[Parameter(k, value=v) for k, v in (overrides or {}).items()])
-            for name, value in _defaults().items():
-                self.declare_parameter(name, value, ParameterDescriptor(dynamic_typing=name in NUMERIC))
-            self.p = {name: self.get_parameter(name).value for name in _defaults()}
+            self.p = parameters.declare(self, _defaults())
             self.publishers_ = {}
 
         def open(self, reader, topics):

@@ -270,16 +270,21 @@ def actions_from_trajectory(task: str, profile: str, names, positions, base: str
     return np.clip(np.concatenate(per_hand, axis=1), -1.0, 1.0)
 
 
+def _with_request(cfg, req: PlanRequest):
+    """`cfg` (any method's settings) with what every request may set: its seed, B, and coupled hands."""
+    cfg.seed = req.seed
+    cfg.samples = int(req.samples or cfg.samples)
+    if req.coupled_hands is not None:
+        cfg.coupled_hands = float(req.coupled_hands)
+    return cfg
+
+
 def dcubed_config(req: PlanRequest):
     """D-Cubed's (or a variant's) settings for `req`: its config's defaults, the profile's settings, then the
     request's (B, and K fitted to the budget)."""
     from .dcubed import DCubedConfig
 
-    cfg = DCubedConfig(**optimiser_settings(req.method, req.profile))
-    cfg.seed = req.seed
-    cfg.samples = int(req.samples or cfg.samples)
-    if req.coupled_hands is not None:
-        cfg.coupled_hands = float(req.coupled_hands)
+    cfg = _with_request(DCubedConfig(**optimiser_settings(req.method, req.profile)), req)
     budget = int(req.budget or cfg.default_budget)
     return cfg.fit_budget(budget) if budget else cfg
 
@@ -288,11 +293,7 @@ def baseline_config(req: PlanRequest):
     """A baseline's settings for `req`: its config's defaults, the profile's settings, then the request's."""
     from .baselines import BASELINES
 
-    cfg = BASELINES[req.method][0](**optimiser_settings(req.method, req.profile))
-    cfg.seed = req.seed
-    cfg.samples = int(req.samples or cfg.samples)
-    if req.coupled_hands is not None:
-        cfg.coupled_hands = float(req.coupled_hands)
+    cfg = _with_request(BASELINES[req.method][0](**optimiser_settings(req.method, req.profile)), req)
     cfg.budget = int(req.budget or cfg.budget)
     return cfg
 
