@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from dcubed_ros.optim.dcubed import IID_STREAM, DCubed, DCubedConfig, evaluation_steps, stream_seed, strided_schedule
+from dcubed_ros.optim.dcubed import IID_STREAM, RESTART_STREAM, DCubed, DCubedConfig, evaluation_steps, stream_seed, strided_schedule
 from dcubed_ros.optim.problem import Problem
 from dcubed_ros.skills.pretrained import load_skills
 
@@ -288,9 +288,10 @@ def test_a_plan_request_sets_coupled_hands_for_the_methods_that_have_it_and_refu
             check_request(PlanRequest(**bun, method=method, coupled_hands=share))
 
 
-def test_restarts_split_the_budget_into_independent_runs_and_return_the_best_of_all():
-    """restarts: the first run is the one the split budget alone makes, the next ones search afresh (another
-    seed), steps are numbered on through them, and the lowest-cost trajectory of all is returned."""
+def test_restarts_split_the_budget_into_rounds_that_pool_their_first_batches():
+    """restarts: the first round is the run the split budget alone makes; the next ones draw a first batch of
+    their own (another seed) but refine the best latents found so far, of any round; steps are numbered on
+    through them, and the lowest-cost trajectory of all is returned."""
     skills = load_skills("quick")
     cfg = DCubedConfig(samples=2, eval_steps=2, seed=3, start="samples", fill_budget=True).fit_budget(6)
     split = DCubedConfig(samples=2, eval_steps=2, seed=3, start="samples", fill_budget=True, restarts=3).fit_budget(18)
@@ -309,6 +310,16 @@ def test_restarts_split_the_budget_into_independent_runs_and_return_the_best_of_
     assert [r.step for r in seen] == list(range(1, len(seen) + 1)) and seen[-1].total_steps == len(seen)
     every = np.concatenate([np.abs(b).mean(axis=(1, 2)) for b in three.seen])
     assert res3.cost == pytest.approx(every.min()) and res3.cost <= res1.cost
+    # round 2 alone: the run of its derived seed draws the same first batch, but the round refines the best of
+    # round 1 where that beats its own first batch (its later candidates then differ from the lone run's)
+    alone_cfg = DCubedConfig(samples=2, eval_steps=2, seed=stream_seed(3, RESTART_STREAM), start="samples",
+                             fill_budget=True).fit_budget(6)
+    alone = CountingToy(cfg.first_batch())
+    DCubed(skills, alone, None, alone_cfg).run()
+    np.testing.assert_array_equal(alone.seen[0], three.seen[n])
+    round_1_best = np.concatenate([np.abs(b).mean(axis=(1, 2)) for b in three.seen[:n]]).min()
+    assert np.abs(alone.seen[0]).mean(axis=(1, 2)).min() > round_1_best  # so the round refines round 1's best
+    assert not np.allclose(alone.seen[1], three.seen[n + 1])
     stopped = DCubed(skills, CountingToy(cfg.first_batch()), None, split).run(should_stop=lambda: True)
     assert stopped.cancelled and len(stopped.history) == 1
     with pytest.raises(ValueError, match="restarts"):

@@ -49,10 +49,14 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   Dumpling) is then one sample's motion, where independent hands need two samples that happen to agree.
 
 * `restarts` / `run_budget` (measured in docs/eval/README.md) -- the budget is split into that many
-  independent runs (run_budget: as many of at least that budget as fit); the first is the run a budget of
-  budget / restarts makes, the others' seeds are derived (stream_seed), and the lowest-cost trajectory of all
-  is returned. One long run at a CPU's budget keeps refining its first batch's best (at 90 rollouts, K = 10
-  evaluations 11 steps apart leave the samples little room); several short ones each search afresh.
+  rounds (run_budget: as many of at least that budget as fit), each as long as the run budget / restarts
+  makes. Every round draws a first batch of its own (round 0 exactly the one that run draws, the others from
+  derived seeds, stream_seed), but what it re-noises and refines (start: samples) is the lowest-cost latents
+  evaluated so far, of any round: a round whose first batch finds nothing better refines an earlier round's
+  best again, with new noise. So the rounds are not independent runs: they pool their first batches and
+  keep refining the best of the pool. The lowest-cost trajectory of all is returned. One long run at a
+  CPU's budget keeps refining near its first batch's best (at 90 rollouts, K = 10 evaluations 11 steps
+  apart leave the samples little room); rounds add fresh candidates between the refinements.
 
 `schedule: strided` keeps the old sampler for the ablation: K Gaussian jumps between K of the N steps (DDPM
 respacing), which at small K collapses the LDM's samples towards the mean (latent RMS 0.27 at K = 3 against
@@ -123,7 +127,7 @@ class DCubedConfig:
     # Two-hand tasks: this share of every batch's candidates move both hands by one skill trajectory, the second
     # hand's mirrored (see the module doc); the others keep a trajectory per hand. 0 = off (the paper).
     coupled_hands: float = 0.0
-    restarts: int = 1  # independent runs the budget is split into; the lowest-cost trajectory of all is returned
+    restarts: int = 1  # rounds the budget is split into (module doc): fresh first batch, refine the best so far
     run_budget: int = 0  # fit_budget: restarts = budget // run_budget runs (at least 1); 0 = restarts as given
 
     def __post_init__(self):
@@ -192,8 +196,8 @@ class DCubedConfig:
 
     def fit_budget(self, budget: int):
         """Set K for a budget of rollouts (the most evaluations of B that fit); with fill_budget and start:
-        samples the first evaluation then takes the rollouts left over. With restarts, each run gets
-        budget // restarts; with run_budget, restarts are as many runs of at least run_budget as fit."""
+        samples the first evaluation then takes the rollouts left over. With restarts, each round gets
+        budget // restarts; with run_budget, restarts are as many rounds of at least run_budget as fit."""
         if self.run_budget:
             self.restarts = restarts_for(budget, self.run_budget)
         budget //= self.restarts
