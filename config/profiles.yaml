@@ -34,7 +34,7 @@ quick:
     dcubed:
       samples: 8               # B candidates per evaluation
       eval_steps: 10           # K of the LDM's 200 reverse steps roll out and select: 10 x 8 + 8 means = 88 rollouts
-      default_budget: 90       # without --budget: the baselines' 90 (K = 10, the first batch 10)
+      default_budget: 90       # without --budget: the baselines' 90 (three rounds of 30, run_budget below)
       start: samples           # first B clean LDM samples, the best re-noised to restart_step (a deviation, measured:
       restart_step: 100        #   docs/eval/README.md); `start: noise` is the paper's (10 x 9 - 1 = 89 rollouts)
       fill_budget: true        # what K whole evaluations leave of a --budget goes to the first batch (30: 13 + 8 + 1
@@ -43,6 +43,9 @@ quick:
                                #   (a deviation, measured: Bun 0.031 -> 0.191 at 30, Rope and Dumpling level;
                                #   docs/eval/README.md). Every method has the option; skill-MPPI measured worse with it,
                                #   Diffusion-ES and MPPI better
+      run_budget: 30           # a budget of 60 or more runs in rounds of 30 (90: three), each with a fresh first batch,
+                               #   refining the best of all rounds so far (a deviation, measured at 90 on all six tasks:
+                               #   +0.028 [+0.002, +0.055] a run, Bun +0.084; docs/eval/README.md, eighth part)
     # baselines get D-Cubed's budget (rollouts); each spends it in whole batches of `samples`
     mppi:
       samples: 30              # the paper's MPPI: 30 samples, a 15-step window receding over the 150 steps

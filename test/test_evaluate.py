@@ -117,8 +117,10 @@ def test_a_run_budget_re_marks_the_rows_of_the_budgets_it_splits_and_no_others(m
     from dcubed_ros.optim import planning
 
     real = planning.optimiser_settings
+    without = {k: v for k, v in real("dcubed", "quick").items() if k != "run_budget"}
+    monkeypatch.setattr(planning, "optimiser_settings", lambda m, p: dict(without))
     plain = {b: planning.settings_digest("dcubed", "quick", "flip", budget=b) for b in (30, 60, 90)}
-    monkeypatch.setattr(planning, "optimiser_settings", lambda m, p: {**real(m, p), "run_budget": 30})
+    monkeypatch.setattr(planning, "optimiser_settings", lambda m, p: {**without, "run_budget": 30})
     split = {b: planning.settings_digest("dcubed", "quick", "flip", budget=b) for b in (30, 60, 90)}
     assert split[30] == plain[30] and split[60] != plain[60] and split[90] != plain[90] and split[60] != split[90]
 
@@ -479,11 +481,11 @@ def test_a_killed_evaluation_takes_its_workers_with_it(tmp_path):
 def test_an_evaluation_without_a_budget_gets_the_profiles_dcubed_budget():
     """The documented full-protocol command leaves --budget out: every method then gets D-Cubed's 849 (50
     evaluations of 16 candidates and a mean, none at step 0); quick names its default_budget, the baselines' 90
-    (K = 10 evaluations of 8 and 8 means take 88, the first batch the 2 left over)."""
+    (three rounds of 30: a first batch of 13, then 8 and a mean, then 8)."""
     from dcubed_ros.cli import default_budget
     from dcubed_ros.optim.planning import PlanRequest, dcubed_config
 
     assert default_budget("quick") == 90
     cfg = dcubed_config(PlanRequest(method="dcubed", profile="quick"))
-    assert (cfg.eval_steps, cfg.first_batch(), cfg.budget()) == (10, 10, 90)
+    assert (cfg.restarts, cfg.eval_steps, cfg.first_batch(), cfg.budget()) == (3, 3, 13, 90)
     assert default_budget("paper") == 50 * (16 + 1) - 1
