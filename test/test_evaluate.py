@@ -67,7 +67,7 @@ def test_rows_measured_on_other_goal_files_or_settings_are_run_again_and_left_ou
     other_goals = {**_row("dcubed", "flip", 1, 0.8), "goals": "0123456789ab"}
     other_settings = {**_row("dcubed", "flip", 2, 0.7), "settings": "0123456789"}
     current = _row("dcubed", "flip", 0, 0.2)
-    digest = settings_digest("dcubed", "quick", "flip")
+    digest = settings_digest("dcubed", "quick", "flip", budget=30)  # a row's budget (_row: 30)
     recorded = {**_row("mppi", "flip", 0, 0.3), "settings": settings_digest("mppi", "quick", "flip")}
     kept, left_out = current_rows([before_versions, other_goals, other_settings, current, recorded])
     assert kept == [current, recorded] and left_out == 3
@@ -362,7 +362,7 @@ def test_ray_fan_out_records_and_resumes(tmp_path):
 
     from dcubed_ros.optim.planning import settings_digest
 
-    keys = {RunKey(m, "flip", g, 0, 3, 0, "quick", version("flip"), settings_digest(m, "quick", "flip"))
+    keys = {RunKey(m, "flip", g, 0, 3, 0, "quick", version("flip"), settings_digest(m, "quick", "flip", budget=3))
             for m in ("dcubed", "mppi") for g in (0, 1)}
     assert {RunKey(*(r[f] for f in RunKey.__dataclass_fields__)) for r in rows} == keys
     assert all(r["pid"] != os.getpid() and r["arch"] == "cpu" for r in rows)  # ran in Ray workers
