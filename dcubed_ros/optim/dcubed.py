@@ -80,7 +80,7 @@ SCORES = ("noisy", "x0")
 
 
 def restarts_for(budget: int, run_budget: int) -> int:
-    """How many runs of at least run_budget rollouts a budget makes (at least one): DCubedConfig.run_budget."""
+    """How many rounds of at least run_budget rollouts a budget makes (at least one): DCubedConfig.run_budget."""
     return max(1, int(budget) // int(run_budget))
 
 
@@ -128,7 +128,7 @@ class DCubedConfig:
     # hand's mirrored (see the module doc); the others keep a trajectory per hand. 0 = off (the paper).
     coupled_hands: float = 0.0
     restarts: int = 1  # rounds the budget is split into (module doc): fresh first batch, refine the best so far
-    run_budget: int = 0  # fit_budget: restarts = budget // run_budget runs (at least 1); 0 = restarts as given
+    run_budget: int = 0  # fit_budget: restarts = budget // run_budget rounds (at least 1); 0 = restarts as given
 
     def __post_init__(self):
         if self.schedule not in SCHEDULES:
