@@ -1,5 +1,6 @@
 """The baselines (MPPI, skill-based MPPI, Diffusion-ES, the guided LDM, gradient trajectory optimisation): each lowers the cost of a toy problem with a known
 optimum, spends exactly its simulator budget and never more, and runs once on the real flip task."""
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -10,8 +11,9 @@ from dcubed_ros import config
 from dcubed_ros.optim.baselines import BASELINES, DiffusionES, DiffusionESConfig, GradOpt, GradOptConfig, LDMGuidance, \
     LDMGuidanceConfig, MPPI, MPPIConfig, SkillMPPI, SkillMPPIConfig
 from dcubed_ros.optim.baselines.base import Budget, BudgetExceeded
+from dcubed_ros.optim.baselines.rounds import round_seed, rounds_of, run_in_rounds
 from dcubed_ros.optim.latents import latents_to_actions
-from dcubed_ros.optim.planning import METHODS, baseline_batch, optimiser_settings
+from dcubed_ros.optim.planning import METHODS, baseline_batch, optimiser_settings, settings_digest
 from dcubed_ros.optim.problem import Problem
 from dcubed_ros.skills.pretrained import load_skills
 
@@ -302,6 +304,49 @@ def test_cancel_stops_after_the_first_iteration():
     prob = ToyProblem(np.full((150, 16), 0.3), n_envs=5)
     res = MPPI(prob, MPPIConfig(samples=5, budget=50)).run(should_stop=lambda: True)
     assert res.cancelled and res.evaluations == 5 and len(res.history) == 1
+
+
+@pytest.mark.parametrize("method", ["mppi", "skill_mppi", "diffusion_es"])
+def test_a_baseline_in_rounds_returns_the_best_of_its_independent_runs(method, skills, skill_target):
+    """run_budget 30 at a budget of 90: three runs of 30 (the cell's seed, then D-Cubed's round seeds), the
+    lowest in-loop cost returned, and one record per iteration going on through the rounds."""
+    cfg_cls, cls, _ = BASELINES[method]
+    extra = {"init_steps": 4} if method == "diffusion_es" else {}
+    make = lambda prob: (lambda c: cls(prob, c, skills=skills))
+    alone = [cls(ToyProblem(skill_target, n_envs=5), cfg_cls(samples=5, budget=30, seed=round_seed(4, r), **extra),
+                 skills=skills).run() for r in range(3)]
+    assert len({round(a.cost, 12) for a in alone}) == 3  # three different runs
+    prob, seen = ToyProblem(skill_target, n_envs=5), []
+    cfg = cfg_cls(samples=5, budget=90, seed=4, run_budget=30, **extra)
+    assert rounds_of(cfg) == 3
+    res = run_in_rounds(make(prob), cfg, progress=seen.append)
+    best = min(alone, key=lambda a: a.cost)
+    assert res.cost == best.cost and np.array_equal(res.actions, best.actions)
+    assert res.evaluations == prob.evaluations == 90 and not res.cancelled
+    assert seen == res.history and [r.step for r in seen] == list(range(1, 19))
+    assert {r.total_steps for r in seen} == {18}
+    assert [r.evaluations for r in seen] == [5 * (i + 1) for i in range(18)]
+    assert [r.best_cost for r in seen[5::6]] == list(np.minimum.accumulate([a.cost for a in alone]))
+    # one round: the run as it was without rounds
+    one = run_in_rounds(make(ToyProblem(skill_target, n_envs=5)), replace(cfg, budget=30))
+    assert one.cost == alone[0].cost and len(one.history) == 6
+
+
+def test_a_cancelled_run_in_rounds_stops_in_its_round():
+    prob = ToyProblem(np.full((150, 16), 0.3), n_envs=5)
+    res = run_in_rounds(lambda c: MPPI(prob, c), MPPIConfig(samples=5, budget=60, run_budget=20),
+                        should_stop=lambda: True)
+    assert res.cancelled and res.evaluations == prob.evaluations == 5 and len(res.history) == 1
+
+
+def test_a_baselines_rounds_are_part_of_its_settings_where_they_split_the_budget(monkeypatch):
+    """A row at 90 with rounds is another measurement than one without; at 30 (one round) it is the same."""
+    plain = {b: settings_digest("diffusion_es", "quick", "bun", budget=b) for b in (30, 90)}
+    quick = config.profile("quick")
+    optim = {**quick["optim"], "diffusion_es": {**quick["optim"]["diffusion_es"], "run_budget": 30}}
+    monkeypatch.setattr(config, "profile", lambda name: {**quick, "optim": optim})
+    assert settings_digest("diffusion_es", "quick", "bun", budget=30) == plain[30]
+    assert settings_digest("diffusion_es", "quick", "bun", budget=90) != plain[90]
 
 
 def test_the_planner_knows_every_baseline_and_its_profile_settings():

@@ -166,7 +166,7 @@ def settings_digest(method: str, profile: str, task: str | None = None, without_
     changed setting makes the old rows another measurement instead of mixing with the new ones. The default
     budget is left out: a row keys the budget it ran at on its own. With `task`, the settings that task does
     not read are left out too (TWO_HAND_SETTINGS on a one-hand task); `without_two_hand` leaves them out for
-    every task (the settings as they were before those existed). With `budget`, D-Cubed's run_budget enters
+    every task (the settings as they were before those existed). With `budget`, a method's run_budget enters
     as the restarts it makes at that budget, and not at all where it makes one run (budget 30 of run_budget
     30 is the run without it)."""
     import hashlib
@@ -309,6 +309,7 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
     from ..skills.pretrained import load_skills
     from ..skills.raw_diffusion import load_raw_actions
     from .baselines import BASELINES
+    from .baselines.rounds import run_in_rounds
     from .dcubed import DCubed
     from .problem import DifferentiableProblem
 
@@ -342,7 +343,7 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
                                                      base=base, goal=goal)
             result = DCubed(skills, problem, None, cfg, grad_problem).run(progress, should_stop)
         else:
-            result = opt_cls(problem, cfg, skills=skills).run(progress, should_stop)
+            result = run_in_rounds(lambda c: opt_cls(problem, c, skills=skills), cfg, progress, should_stop)
         final = score_problem.rollout(result.actions[None])[0]
         d0 = score_problem.d0
         dT = float(score_problem.metric(final))

@@ -36,6 +36,7 @@ class DiffusionESConfig:
     temperature: float = 0.1  # selection softmin, relative to the population's cost spread
     clip_x0: float | None = 3.0
     budget: int = 90
+    run_budget: int = 0  # a budget of several of these runs in independent rounds, the best kept (rounds.py)
     seed: int = 0
     coupled_hands: float = 0.0  # two-hand tasks: share of the population whose hands share one mirrored trajectory
 

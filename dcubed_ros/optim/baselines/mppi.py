@@ -33,6 +33,7 @@ class MPPIConfig:
     noise_sigma: float = 0.5  # std of the action perturbations (actions are in [-1, 1])
     temperature: float = 0.1  # lambda, relative to the batch's cost spread
     budget: int = 90  # simulator rollouts
+    run_budget: int = 0  # a budget of several of these runs in independent rounds, the best kept (rounds.py)
     seed: int = 0
     coupled_hands: float = 0.0  # two-hand tasks: share of the perturbed candidates whose hands mirror each other
 

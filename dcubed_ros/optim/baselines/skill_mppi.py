@@ -24,6 +24,7 @@ class SkillMPPIConfig:
     noise_sigma: float = 1.0  # in normalised latent units
     temperature: float = 0.1
     budget: int = 90
+    run_budget: int = 0  # a budget of several of these runs in independent rounds, the best kept (rounds.py)
     seed: int = 0
     latent_clip: float = 3.0
     coupled_hands: float = 0.0

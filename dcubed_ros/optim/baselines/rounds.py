@@ -1,0 +1,67 @@
+"""Rounds for the baselines: a budget of several run budgets spent as independent runs, the best one returned.
+
+D-Cubed spends a budget of 60 or more in rounds of 30 (DCubedConfig.run_budget, measured in docs/eval/README.md,
+eighth part). Its rounds pool: each one draws a fresh first batch and then refines the lowest-cost latents of
+all rounds so far, which is part of its sampler. A baseline gets the same split of its budget, with the
+method-agnostic form of a round: the baseline's own algorithm unchanged, run on budget // rounds rollouts from
+a seed of its own, and the lowest in-loop cost of all rounds returned. Round 0 is the run of the cell's seed
+at that smaller budget; round r > 0 takes the seed D-Cubed's round r takes (stream_seed).
+
+A config takes part through a `run_budget` field (0: one run, as before); rounds_of() says how many it makes.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from ..dcubed import RESTART_STREAM, Result, restarts_for, stream_seed
+
+
+def rounds_of(cfg) -> int:
+    """How many rounds a baseline's config spends its budget in (1 without a run_budget)."""
+    run_budget = int(getattr(cfg, "run_budget", 0) or 0)
+    return restarts_for(cfg.budget, run_budget) if run_budget else 1
+
+
+def round_seed(seed: int, r: int) -> int:
+    """The seed of round r of a run of `seed`: its own for round 0, then those of D-Cubed's rounds."""
+    return int(seed) if r == 0 else stream_seed(seed, RESTART_STREAM + r - 1)
+
+
+def run_in_rounds(make, cfg, progress=None, should_stop=None) -> Result:
+    """Run `make(cfg).run(...)` in rounds_of(cfg) rounds and return the best. The records go on through the
+    rounds as one run's would: steps and rollouts counted from the start, the best cost the best of all
+    rounds so far, total_steps that of all rounds; `should_stop()` ends the run after the current iteration."""
+    n = rounds_of(cfg)
+    if n == 1:
+        return make(cfg).run(progress, should_stop)
+    start, history = time.perf_counter(), []
+    best: Result | None = None
+    spent, gradient_rollouts, cancelled = 0.0, 0, False
+    for r in range(n):
+        if r and should_stop is not None and should_stop():
+            cancelled = True
+            break
+        steps_before, best_cost = len(history), (np.inf if best is None else best.cost)
+        improvement = max((h.improvement for h in history), default=0.0)
+
+        def on_record(rec, steps_before=steps_before, best_cost=best_cost, improvement=improvement, spent=spent):
+            rec = replace(rec, step=steps_before + rec.step, evaluations=spent + rec.evaluations,
+                          best_cost=min(best_cost, rec.best_cost), elapsed_s=time.perf_counter() - start,
+                          total_steps=rec.total_steps * n, improvement=max(improvement, rec.improvement))
+            history.append(rec)
+            if progress is not None:
+                progress(rec)
+
+        res = make(replace(cfg, budget=cfg.budget // n, seed=round_seed(cfg.seed, r), run_budget=0)).run(
+            on_record, should_stop)
+        spent += res.evaluations
+        gradient_rollouts += res.gradient_rollouts
+        if best is None or res.cost < best.cost:
+            best = res
+        if res.cancelled:
+            cancelled = True
+            break
+    return Result(best.actions, best.cost, spent, history, cancelled, gradient_rollouts, best.gradient_cost)
