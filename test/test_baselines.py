@@ -337,6 +337,8 @@ def test_a_cancelled_run_in_rounds_stops_in_its_round():
     res = run_in_rounds(lambda c: MPPI(prob, c), MPPIConfig(samples=5, budget=60, run_budget=20),
                         should_stop=lambda: True)
     assert res.cancelled and res.evaluations == prob.evaluations == 5 and len(res.history) == 1
+    with pytest.raises(ValueError, match="MPPIConfig: run_budget must be 0"):
+        run_in_rounds(lambda c: MPPI(prob, c), MPPIConfig(samples=5, budget=60, run_budget=-30))
 
 
 def test_a_baselines_rounds_are_part_of_its_settings_where_they_split_the_budget(monkeypatch):

@@ -22,6 +22,8 @@ from ..dcubed import RESTART_STREAM, Result, restarts_for, stream_seed
 def rounds_of(cfg) -> int:
     """How many rounds a baseline's config spends its budget in (1 without a run_budget)."""
     run_budget = int(getattr(cfg, "run_budget", 0) or 0)
+    if run_budget < 0:
+        raise ValueError(f"{type(cfg).__name__}: run_budget must be 0 (one run) or a budget of rollouts, not {run_budget}")
     return restarts_for(cfg.budget, run_budget) if run_budget else 1
 
 
