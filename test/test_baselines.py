@@ -11,7 +11,8 @@ from dcubed_ros import config
 from dcubed_ros.optim.baselines import BASELINES, DiffusionES, DiffusionESConfig, GradOpt, GradOptConfig, LDMGuidance, \
     LDMGuidanceConfig, MPPI, MPPIConfig, SkillMPPI, SkillMPPIConfig
 from dcubed_ros.optim.baselines.base import Budget, BudgetExceeded
-from dcubed_ros.optim.baselines.rounds import round_seed, rounds_of, run_in_rounds
+from dcubed_ros.optim.baselines.rounds import rounds_of, run_in_rounds
+from dcubed_ros.optim.dcubed import round_seed
 from dcubed_ros.optim.latents import latents_to_actions
 from dcubed_ros.optim.planning import METHODS, baseline_batch, optimiser_settings, settings_digest
 from dcubed_ros.optim.problem import Problem

@@ -84,6 +84,12 @@ def restarts_for(budget: int, run_budget: int) -> int:
     return max(1, int(budget) // int(run_budget))
 
 
+def round_seed(seed: int, r: int) -> int:
+    """The seed of round r of a run of `seed` (DCubedConfig.restarts, and the baselines' rounds): its own for
+    round 0, then a derived stream for each later round."""
+    return int(seed) if r == 0 else stream_seed(seed, RESTART_STREAM + r - 1)
+
+
 def stream_seed(seed: int, stream: int) -> int:
     """The seed of one of a run's other random streams. torch's CPU generator keeps only a seed's low 32 bits,
     so seed + 2^32 (what this used to be) gave the run's own stream again: derived seeds must differ there."""
@@ -322,7 +328,7 @@ class DCubed:
             if r and should_stop is not None and should_stop():
                 cancelled = True  # asked to stop during the last evaluation of the run before
                 break
-            self._restart, self._seed = r, stream_seed(cfg.seed, RESTART_STREAM + r - 1) if r else cfg.seed
+            self._restart, self._seed = r, round_seed(cfg.seed, r)
             self._gen = torch.Generator(device=self.skills.device).manual_seed(self._seed)
             self._mu_best, self._c_best = None, np.inf
             self._pending_mean = None  # a mean whose rollout waits for the next batch (see _select)

@@ -5,7 +5,7 @@ eighth part). Its rounds pool: each one draws a fresh first batch and then refin
 all rounds so far, which is part of its sampler. A baseline gets the same split of its budget, with the
 method-agnostic form of a round: the baseline's own algorithm unchanged, run on budget // rounds rollouts from
 a seed of its own, and the lowest in-loop cost of all rounds returned. Round 0 is the run of the cell's seed
-at that smaller budget; round r > 0 takes the seed D-Cubed's round r takes (stream_seed).
+at that smaller budget; round r > 0 takes the seed D-Cubed's round r takes (round_seed).
 
 A config takes part through a `run_budget` field (0: one run, as before); rounds_of() says how many it makes.
 """
@@ -16,7 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..dcubed import RESTART_STREAM, Result, restarts_for, stream_seed
+from ..dcubed import Result, restarts_for, round_seed
 
 
 def rounds_of(cfg) -> int:
@@ -25,11 +25,6 @@ def rounds_of(cfg) -> int:
     if run_budget < 0:
         raise ValueError(f"{type(cfg).__name__}: run_budget must be 0 (one run) or a budget of rollouts, not {run_budget}")
     return restarts_for(cfg.budget, run_budget) if run_budget else 1
-
-
-def round_seed(seed: int, r: int) -> int:
-    """The seed of round r of a run of `seed`: its own for round 0, then those of D-Cubed's rounds."""
-    return int(seed) if r == 0 else stream_seed(seed, RESTART_STREAM + r - 1)
 
 
 def run_in_rounds(make, cfg, progress=None, should_stop=None) -> Result:
