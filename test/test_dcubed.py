@@ -326,6 +326,49 @@ def test_restarts_split_the_budget_into_rounds_that_pool_their_first_batches():
         DCubedConfig(restarts=0)
 
 
+def test_rounds_without_a_fresh_first_batch_refine_the_best_so_far(monkeypatch):
+    """fresh_rounds: false -- the first round is a whole run, each later one only re-noises the best latents so
+    far and refines them (no first batch of its own); the rollouts saved make more rounds, the remainder goes
+    to the first batch, the budget is spent exactly and the steps are numbered on through the rounds."""
+    quick = DCubedConfig(samples=8, start="samples", fill_budget=True, run_budget=30, fresh_rounds=False)
+    assert [quick.fit_budget(b).restarts for b in (30, 59, 60, 90)] == [1, 1, 2, 4]
+    assert (quick.first_samples, quick.budget()) == (22, 90)  # 22 + 8 + 1 + 8, then three rounds of 8 + 1 + 8
+    assert [quick.round_rollouts(r) for r in range(4)] == [39, 17, 17, 17]
+    skills = load_skills("quick")
+    cfg = DCubedConfig(samples=2, eval_steps=3, seed=3, start="samples", fill_budget=True, restarts=3,
+                       fresh_rounds=False).fit_budget(24)
+    assert (cfg.eval_steps, cfg.restarts, cfg.budget()) == (3, 4, 24)
+    toy, seen, starts = CountingToy(cfg.first_batch()), [], []
+
+    class Watched(DCubed):  # records what each re-noising starts from
+        def _renoised_best(self, i):
+            starts.append((i, self._best[1], np.concatenate([np.abs(b).mean(axis=(1, 2)) for b in toy.seen]).min()))
+            return super()._renoised_best(i)
+
+    res = Watched(skills, toy, None, cfg).run(progress=seen.append)
+    assert res.evaluations == 24 == seen[-1].evaluations
+    # the first batch (4), step 100's B, step 0's B with step 100's mean; then each round without a first batch
+    assert [len(b) for b in toy.seen] == [cfg.first_batch(), 2, 3] + [2, 3] * 3
+    assert [r.step for r in seen] == list(range(1, 10)) and seen[-1].total_steps == 9
+    assert [r.diffusion_step for r in seen] == [0, 100, 0] + [100, 0] * 3
+    # every round re-noises to step 100 the lowest-cost latents of everything rolled out before it
+    assert [i for i, _, _ in starts] == [100] * 4
+    assert all(best == pytest.approx(lowest) for _, best, lowest in starts)
+    every = np.concatenate([np.abs(b).mean(axis=(1, 2)) for b in toy.seen])
+    assert res.cost == pytest.approx(every.min())
+    with pytest.raises(ValueError, match="fresh_rounds"):
+        DCubedConfig(fresh_rounds=False)  # the paper's start has no first batch to leave out
+    # the setting is part of a row's settings where it changes the run (90), not at 30 (one round)
+    from dcubed_ros import config
+    from dcubed_ros.optim.planning import settings_digest
+    plain = {b: settings_digest("dcubed", "quick", "bun", budget=b) for b in (30, 90)}
+    prof = config.profile("quick")
+    optim = {**prof["optim"], "dcubed": {**prof["optim"]["dcubed"], "fresh_rounds": not quick.fresh_rounds}}
+    monkeypatch.setattr(config, "profile", lambda name: {**prof, "optim": optim})
+    assert settings_digest("dcubed", "quick", "bun", budget=30) == plain[30]
+    assert settings_digest("dcubed", "quick", "bun", budget=90) != plain[90]
+
+
 def test_the_mean_rolls_out_with_the_next_batch_and_changes_nothing():
     """Where the problem has room for B + 1, each predicted mean is rolled out with the next step's candidates
     instead of alone: the same trajectory, cost, rollouts and per-step record as a run with a mean problem of

@@ -57,6 +57,12 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   keep refining the best of the pool. The lowest-cost trajectory of all is returned. One long run at a
   CPU's budget keeps refining near its first batch's best (at 90 rollouts, K = 10 evaluations 11 steps
   apart leave the samples little room); rounds add fresh candidates between the refinements.
+* `fresh_rounds: false` (with start: samples and rounds) -- the rounds after the first draw no first batch:
+  each only re-noises the best latents so far to restart_step and refines them (K - 1 evaluations), and the
+  rollouts this saves make more of them, what is left over going to the first round's first batch (90 in
+  rounds of 30: 22 + 17, then three refinements of 17, where fresh rounds spend 3 x (13 + 17)). Over the
+  36 rows at 90 with fresh rounds, their later first batches lowered the cost 7 times in 72, the
+  refinements of those rounds 49 times (docs/eval/README.md, tenth part).
 
 `schedule: strided` keeps the old sampler for the ablation: K Gaussian jumps between K of the N steps (DDPM
 respacing), which at small K collapses the LDM's samples towards the mean (latent RMS 0.27 at K = 3 against
@@ -135,6 +141,7 @@ class DCubedConfig:
     coupled_hands: float = 0.0
     restarts: int = 1  # rounds the budget is split into (module doc): fresh first batch, refine the best so far
     run_budget: int = 0  # fit_budget: restarts = budget // run_budget rounds (at least 1); 0 = restarts as given
+    fresh_rounds: bool = True  # False: rounds after the first refine the best so far, no first batch (module doc)
 
     def __post_init__(self):
         if self.schedule not in SCHEDULES:
@@ -164,6 +171,8 @@ class DCubedConfig:
             raise ValueError("dcubed: the strided schedule scores the latents as they are (score: noisy)")
         if not 0.0 <= self.coupled_hands <= 1.0:
             raise ValueError(f"dcubed: coupled_hands is a share of the candidates in [0, 1] (got {self.coupled_hands})")
+        if not self.fresh_rounds and self.start != "samples":
+            raise ValueError("dcubed: fresh_rounds: false leaves out the later rounds' first batch (start: samples)")
         if self.restarts < 1 or self.run_budget < 0:
             raise ValueError(f"dcubed: restarts must be >= 1 and run_budget >= 0 (got {self.restarts}, "
                              f"{self.run_budget})")
@@ -203,21 +212,42 @@ class DCubedConfig:
     def fit_budget(self, budget: int):
         """Set K for a budget of rollouts (the most evaluations of B that fit); with fill_budget and start:
         samples the first evaluation then takes the rollouts left over. With restarts, each round gets
-        budget // restarts; with run_budget, restarts are as many rounds of at least run_budget as fit."""
+        budget // restarts; with run_budget, restarts are as many rounds of at least run_budget as fit. Without
+        fresh_rounds the first round is fitted so, and the rest of the budget makes as many refinement rounds
+        as fit (the remainder to the first batch, with fill_budget)."""
         if self.run_budget:
             self.restarts = restarts_for(budget, self.run_budget)
-        budget //= self.restarts
+        whole, budget = budget, budget // self.restarts
         self.first_samples = 0
         filling = self.fill_budget and self.start == "samples"
         reserved = max(0, round(self.first_share * budget) - self.samples) if filling else 0
         self.eval_steps = self.steps_for_budget(budget - reserved)
         if filling:
             self.first_samples = self.samples + max(0, int(budget - self.rollouts(self.eval_steps)))
+        if self.restarts > 1 and not self.fresh_rounds and self.eval_steps > 1:
+            left = whole - self.rollouts(self.eval_steps)
+            refine = self.round_rollouts(1)
+            self.restarts = 1 + int(left // refine)
+            if filling:
+                self.first_samples += int(left % refine)
         return self
+
+    def refines(self, r: int) -> bool:
+        """Whether round r only refines the best so far (no first batch of its own: fresh_rounds false)."""
+        return r > 0 and not self.fresh_rounds and self.eval_steps > 1
+
+    def round_rollouts(self, r: int) -> int:
+        """Rollouts of round r: a whole run's, or without its first batch where it only refines."""
+        whole = self.rollouts(self.eval_steps)
+        return whole - self.first_batch() if self.refines(r) else whole
+
+    def round_evaluations(self, r: int) -> int:
+        """Evaluations round r reports: K, or K - 1 where it only refines."""
+        return self.eval_steps - self.refines(r)
 
     def budget(self) -> int:
         """Rollouts of this configuration as it stands (all its restarts)."""
-        return self.restarts * self.rollouts(self.eval_steps)
+        return sum(self.round_rollouts(r) for r in range(self.restarts))
 
 
 @dataclass
@@ -329,6 +359,7 @@ class DCubed:
                 cancelled = True  # asked to stop during the last evaluation of the run before
                 break
             self._restart, self._seed = r, round_seed(cfg.seed, r)
+            self._round_offset = len(self._history)  # evaluations the rounds before reported
             self._gen = torch.Generator(device=self.skills.device).manual_seed(self._seed)
             self._mu_best, self._c_best = None, np.inf
             self._pending_mean = None  # a mean whose rollout waits for the next batch (see _select)
@@ -349,13 +380,19 @@ class DCubed:
     #    whether it was cancelled before its last one
     def _full(self, progress, should_stop) -> bool:
         cfg, sk = self.cfg, self.skills
-        z, top, done = self._couple(self._noise()), sk.n_steps - 1, 0
-        if cfg.start == "samples":
+        top, done = sk.n_steps - 1, 0
+        if cfg.refines(self._restart):
+            # a refinement round (fresh_rounds: false): no first batch, the best so far re-noised at once
+            taus = evaluation_steps(sk.n_steps, cfg.eval_steps - 1, cfg.restart_step)
+            self._mu_best, self._c_best = self._best
+            top = cfg.restart_step
+            z = self._renoised_best(top)
+        elif cfg.start == "samples":
             # the first evaluation: first_batch() clean samples of the LDM (no selection on the way), then the
             # best one re-noised to restart_step, q(z_top | z_best), where the other K - 1 evaluations begin.
             # Samples beyond B come from a generator of their own: the first B are those a run of B alone
             # draws, and where none of the extra ones is best the run goes on as that run would.
-            extra = cfg.first_batch() - cfg.samples
+            z, extra = self._couple(self._noise()), cfg.first_batch() - cfg.samples
             extra_gen = None
             if extra > 0:
                 extra_gen = torch.Generator(device=sk.device).manual_seed(stream_seed(self._seed, EXTRA_STREAM))
@@ -376,10 +413,9 @@ class DCubed:
             if len(taus) == 1 or (should_stop is not None and should_stop()):
                 return len(taus) > 1
             top = cfg.restart_step  # with K = 2 the one evaluation left is of the clean latents, at step 0
-            abar = sk.ldm.alphas_cumprod[top]
-            z = self._couple(abar.sqrt() * self._best[0] + (1 - abar).sqrt() * self._noise())
+            z = self._renoised_best(top)
         else:
-            taus = evaluation_steps(sk.n_steps, cfg.eval_steps)
+            z, taus = self._couple(self._noise()), evaluation_steps(sk.n_steps, cfg.eval_steps)
         total = len(taus)
         for i in range(top, -1, -1):
             if done == total or i != taus[done]:  # between evaluations the LDM carries the samples down
@@ -395,6 +431,11 @@ class DCubed:
                     centre = self._guided(centre)
                 z = self._couple(centre + spread * self._noise())
         return False
+
+    def _renoised_best(self, i):
+        """B samples of q(z_i | z_best): the lowest-cost latents evaluated so far, re-noised to step i."""
+        abar = self.skills.ldm.alphas_cumprod[i]
+        return self._couple(abar.sqrt() * self._best[0] + (1 - abar).sqrt() * self._noise())
 
     def _strided(self, progress, should_stop) -> bool:
         """The old sampler: K Gaussian jumps between K of the N steps (kept for the ablation)."""
@@ -489,7 +530,8 @@ class DCubed:
     def _report(self, k, i, total, progress):
         """Record evaluation k of a run of `total` (numbered on through the restarts)."""
         reported = self._best[1] if self.cfg.return_best_evaluated or self._mu_best is None else self._c_best
-        k, total = k + self._restart * total, total * self.cfg.restarts
+        later = sum(self.cfg.round_evaluations(r) for r in range(self._restart + 1, self.cfg.restarts))
+        k, total = k + self._round_offset, self._round_offset + total + later
         record = StepRecord(k, int(i), self._evaluations, reported, self._current, self._batch_best,
                             time.perf_counter() - self._start, total,
                             max(0.0, 1.0 - reported / max(self.problem.d0_in_loop, 1e-12)))

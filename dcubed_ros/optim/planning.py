@@ -168,7 +168,7 @@ def settings_digest(method: str, profile: str, task: str | None = None, without_
     not read are left out too (TWO_HAND_SETTINGS on a one-hand task); `without_two_hand` leaves them out for
     every task (the settings as they were before those existed). With `budget`, a method's run_budget enters
     as the restarts it makes at that budget, and not at all where it makes one run (budget 30 of run_budget
-    30 is the run without it)."""
+    30 is the run without it; nor does fresh_rounds then)."""
     import hashlib
 
     unread = ("budget", "default_budget")
@@ -181,6 +181,8 @@ def settings_digest(method: str, profile: str, task: str | None = None, without_
         restarts = restarts_for(budget, settings.pop("run_budget"))
         if restarts > 1:
             settings["restarts"] = restarts
+        else:  # one round: how later rounds would go changes nothing
+            settings.pop("fresh_rounds", None)
     text = json.dumps(settings, sort_keys=True, default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:10]
 
