@@ -12,8 +12,9 @@ for it), `-fill` (the rollouts K whole evaluations leave over go to the first ba
 steps > 0 roll out the candidates' predicted clean latents) and `-iidN` (N of the first batch are iid N(0, I)
 skill latents, the VAE's prior, instead of LDM samples) and `-shareP` (with -fill: the first batch takes at least
 P% of the budget, K fewer evaluations) and `-cpP` (two-hand tasks: P% of every batch move both hands by one
-mirrored skill trajectory, DCubedConfig.coupled_hands) and `-rN` (the budget split into N independent runs,
-DCubedConfig.restarts), e.g. samples100-b7-fill-x0. Each prints one JSON
+mirrored skill trajectory, DCubedConfig.coupled_hands) and `-rN` (the budget split into N rounds,
+DCubedConfig.restarts) and `-refine` (with -rN: the rounds after the first refine the best so far, no first
+batch of their own, DCubedConfig.fresh_rounds false), e.g. samples100-b7-fill-x0. Each prints one JSON
 line per run (and appends it to --out).
 """
 from __future__ import annotations
@@ -55,12 +56,14 @@ def variant(name: str, samples: int) -> dict:
             out["first_iid"] = int(extra[3:])
         elif extra.startswith("cp") and extra[2:].isdigit():
             out["coupled_hands"] = int(extra[2:]) / 100
+        elif extra == "refine":
+            out["fresh_rounds"] = False
         elif extra.startswith("r") and extra[1:].isdigit():
             out["restarts"] = int(extra[1:])
         elif extra.startswith("b") and extra[1:].isdigit():
             out["samples"] = int(extra[1:])
         else:
-            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, cpP or rN)")
+            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, cpP, rN or refine)")
     return out
 
 

@@ -45,7 +45,8 @@ quick:
                                #   Diffusion-ES and MPPI better
       run_budget: 30           # a budget of 60 or more runs in rounds of 30 (90: three), each with a fresh first batch,
                                #   refining the best of all rounds so far (a deviation, measured at 90 on all six tasks:
-                               #   +0.028 [+0.002, +0.055] a run, Bun +0.084; docs/eval/README.md, eighth part)
+                               #   +0.028 [+0.002, +0.055] a run, Bun +0.084; docs/eval/README.md, eighth part).
+                               #   fresh_rounds: false (later rounds only refine) measured worse on Dumpling (tenth part)
     # baselines get D-Cubed's budget (rollouts); each spends it in whole batches of `samples`
     mppi:
       samples: 30              # the paper's MPPI: 30 samples, a 15-step window receding over the 150 steps

@@ -62,7 +62,8 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   rollouts this saves make more of them, what is left over going to the first round's first batch (90 in
   rounds of 30: 22 + 17, then three refinements of 17, where fresh rounds spend 3 x (13 + 17)). Over the
   36 rows at 90 with fresh rounds, their later first batches lowered the cost 7 times in 72, the
-  refinements of those rounds 49 times (docs/eval/README.md, tenth part).
+  refinements of those rounds 49 times; yet on Dumpling at 90 it measured -0.022 [-0.077, +0.036] against
+  fresh rounds, a lower cost on 2 of 6 cells (docs/eval/README.md, tenth part): off.
 
 `schedule: strided` keeps the old sampler for the ablation: K Gaussian jumps between K of the N steps (DDPM
 respacing), which at small K collapses the LDM's samples towards the mean (latent RMS 0.27 at K = 3 against
