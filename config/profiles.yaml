@@ -71,6 +71,8 @@ quick:
       budget: 90
       coupled_hands: 0.5       # measured better with it at 30 (Bun 0.014 -> 0.074, Rope 0.134 -> 0.190, Dumpling
                                #   0.162 -> 0.180; docs/eval/README.md)
+                               # run_budget: 30 (rounds, baselines/rounds.py) measured at 90: +0.024 [-0.037, +0.105]
+                               #   over 34 cells, all of it Flip's; not adopted (docs/eval/README.md, tenth part)
     dcubed_raw:                # ablation: the same sampler over a diffusion model of raw actions (no skills)
       samples: 8
       eval_steps: 10
