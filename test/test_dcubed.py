@@ -101,7 +101,15 @@ class CountingToy:
 
     def evaluate(self, actions):
         self.seen.append(np.array(actions))
+        return self.cost(actions)
+
+    @staticmethod
+    def cost(actions):
         return np.abs(actions).mean(axis=(1, 2))
+
+    def costs(self, batches=None) -> np.ndarray:
+        """The costs of every trajectory asked about (of `batches`, default all), in order."""
+        return np.concatenate([self.cost(b) for b in (self.seen if batches is None else batches)])
 
 
 def test_one_sample_without_selection_is_plain_ancestral_sampling():
@@ -308,7 +316,7 @@ def test_restarts_split_the_budget_into_rounds_that_pool_their_first_batches():
     assert not np.allclose(three.seen[0], three.seen[n])  # the second run draws its own first batch
     assert res3.evaluations == 3 * res1.evaluations == seen[-1].evaluations
     assert [r.step for r in seen] == list(range(1, len(seen) + 1)) and seen[-1].total_steps == len(seen)
-    every = np.concatenate([np.abs(b).mean(axis=(1, 2)) for b in three.seen])
+    every = three.costs()
     assert res3.cost == pytest.approx(every.min()) and res3.cost <= res1.cost
     # round 2 alone: the run of its derived seed draws the same first batch, but the round refines the best of
     # round 1 where that beats its own first batch (its later candidates then differ from the lone run's)
@@ -317,8 +325,8 @@ def test_restarts_split_the_budget_into_rounds_that_pool_their_first_batches():
     alone = CountingToy(cfg.first_batch())
     DCubed(skills, alone, None, alone_cfg).run()
     np.testing.assert_array_equal(alone.seen[0], three.seen[n])
-    round_1_best = np.concatenate([np.abs(b).mean(axis=(1, 2)) for b in three.seen[:n]]).min()
-    assert np.abs(alone.seen[0]).mean(axis=(1, 2)).min() > round_1_best  # so the round refines round 1's best
+    round_1_best = three.costs(three.seen[:n]).min()
+    assert alone.costs(alone.seen[:1]).min() > round_1_best  # so the round refines round 1's best
     assert not np.allclose(alone.seen[1], three.seen[n + 1])
     stopped = DCubed(skills, CountingToy(cfg.first_batch()), None, split).run(should_stop=lambda: True)
     assert stopped.cancelled and len(stopped.history) == 1
@@ -342,7 +350,7 @@ def test_rounds_without_a_fresh_first_batch_refine_the_best_so_far(monkeypatch):
 
     class Watched(DCubed):  # records what each re-noising starts from
         def _renoised_best(self, i):
-            starts.append((i, self._best[1], np.concatenate([np.abs(b).mean(axis=(1, 2)) for b in toy.seen]).min()))
+            starts.append((i, self._best[1], toy.costs().min()))
             return super()._renoised_best(i)
 
     res = Watched(skills, toy, None, cfg).run(progress=seen.append)
@@ -354,7 +362,7 @@ def test_rounds_without_a_fresh_first_batch_refine_the_best_so_far(monkeypatch):
     # every round re-noises to step 100 the lowest-cost latents of everything rolled out before it
     assert [i for i, _, _ in starts] == [100] * 4
     assert all(best == pytest.approx(lowest) for _, best, lowest in starts)
-    every = np.concatenate([np.abs(b).mean(axis=(1, 2)) for b in toy.seen])
+    every = toy.costs()
     assert res.cost == pytest.approx(every.min())
     with pytest.raises(ValueError, match="fresh_rounds"):
         DCubedConfig(fresh_rounds=False)  # the paper's start has no first batch to leave out
@@ -407,7 +415,7 @@ def test_scoring_the_clean_prediction_rolls_out_x0_of_each_candidate_and_of_the_
     np.testing.assert_allclose(toy.seen[2][-1], decoded(cleaned[1][1])[0], atol=1e-5)  # the mean, with step 0's
     assert res.evaluations == cfg.budget() == DCubedConfig(samples=3, eval_steps=3, start="samples").budget()
     rolled = np.concatenate(toy.seen)
-    costs = np.abs(rolled).mean(axis=(1, 2))
+    costs = toy.costs()
     assert res.cost == pytest.approx(costs.min()) and np.allclose(res.actions, rolled[costs.argmin()], atol=1e-5)
     with pytest.raises(ValueError, match="score"):
         DCubedConfig(score="noisier")

@@ -225,7 +225,7 @@ class DCubedConfig:
         self.eval_steps = self.steps_for_budget(budget - reserved)
         if filling:
             self.first_samples = self.samples + max(0, int(budget - self.rollouts(self.eval_steps)))
-        if self.restarts > 1 and not self.fresh_rounds and self.eval_steps > 1:
+        if self.restarts > 1 and self.refines(1):
             left = whole - self.rollouts(self.eval_steps)
             refine = self.round_rollouts(1)
             self.restarts = 1 + int(left // refine)
