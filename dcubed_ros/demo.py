@@ -248,6 +248,8 @@ def _drive(graph: Graph, req, t0: float, deadline_s: float, path_tolerance: floa
 
     from dcubed_msgs.action import ExecuteTrajectory, Plan
 
+    from .nodes.discovery import ServersSettled
+
     context = Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("dcubed_demo", context=context)
@@ -281,7 +283,7 @@ def _drive(graph: Graph, req, t0: float, deadline_s: float, path_tolerance: floa
     try:
         planner = ActionClient(node, Plan, "/dcubed/plan")
         driver = ActionClient(node, ExecuteTrajectory, "/leap_hand/execute_trajectory")
-        wait(lambda: planner.server_is_ready() and driver.server_is_ready(), plan_until, late_plan, planner_log)
+        wait(ServersSettled(planner, driver), plan_until, late_plan, planner_log)  # (nodes/discovery.py: why)
 
         stage = "plan"
         log(f"planning {req.task} goal {req.goal_index} ({req.method}, {req.profile} profile; deadline "

@@ -15,6 +15,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dcubed_ros.bus import control_table as ct
 from dcubed_ros.hand import JOINT_NAMES, LOWER, UPPER
+from dcubed_ros.nodes.discovery import ServersSettled
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PARAMS = os.path.join(ROOT, "config", "leap_driver.yaml")
@@ -151,7 +152,7 @@ def serving(d: Driver):
     """A fixture body: start the driver, wait for its action server, hand it over, close it whatever happens."""
     try:
         d.start()
-        assert d.spin_until(lambda: d.action.server_is_ready(), 30.0), d.output()
+        assert d.spin_until(ServersSettled(d.action), 30.0), d.output()
         yield d
     finally:
         d.close()

@@ -9,6 +9,9 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from dcubed_msgs.action import ExecuteTrajectory, Plan
 from dcubed_msgs.msg import OptimisationProgress
+from dcubed_ros.nodes.discovery import ServersSettled
+
+from action_goals import send_goal_until_answered
 
 PROGRESS_FIELDS = {
     "header": "std_msgs/Header",
@@ -187,23 +190,29 @@ def execute_client(make_node, spin_until, python_child):
     node = make_node(_unique("execute_client"))
     client = ActionClient(node, ExecuteTrajectory, action_name)
     child = python_child(EXECUTE_SERVER, action_name)
-    assert spin_until(lambda: client.server_is_ready() or child.poll() is not None, timeout=20.0)
+    settled = ServersSettled(client)
+    assert spin_until(lambda: settled() or child.poll() is not None, timeout=20.0)
     assert client.server_is_ready(), f"no action server; child exited {child.poll()}:\n{child.output()}"
     yield client
     client.destroy()
 
 
 def _execute(client, spin_until, goal):
-    """Send ``goal``; return (goal accepted, final status, result, feedback list)."""
-    feedback = []
-    sent = client.send_goal_async(goal, feedback_callback=lambda msg: feedback.append(msg.feedback))
-    assert spin_until(sent.done, timeout=10.0), "goal was not answered"
+    """Send ``goal``; return (goal accepted, final status, result, the goal's feedback list). A goal whose
+    response was lost (nodes/discovery.py) is sent again: the fake server runs both, harmlessly."""
+    messages = []
+    sent = send_goal_until_answered(spin_until, client, goal, feedback_callback=messages.append)
+    assert sent is not None, "goal was not answered in 3 tries"
     handle = sent.result()
+
+    def feedback():
+        return [m.feedback for m in messages if bytes(m.goal_id.uuid) == bytes(handle.goal_id.uuid)]
+
     if not handle.accepted:
-        return False, None, None, feedback
+        return False, None, None, feedback()
     done = handle.get_result_async()
     assert spin_until(done.done, timeout=15.0), "no result"
-    return True, done.result().status, done.result().result, feedback
+    return True, done.result().status, done.result().result, feedback()
 
 
 def test_execute_trajectory_round_trip(execute_client, spin_until):

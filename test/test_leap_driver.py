@@ -9,6 +9,7 @@ import pytest
 
 from dcubed_ros.bus import control_table as ct
 from dcubed_ros.hand import JOINT_NAMES, LOWER, UPPER, conversions
+from dcubed_ros.nodes.discovery import ServersSettled
 
 from driver_rig import Driver, q_of, trajectory
 
@@ -23,7 +24,7 @@ def driver():
         # Published before the driver exists: the transient-local topic hands it over when it starts.
         d.trajectory_pub.publish(trajectory([(0.3, LATCHED_GOAL)]))
         d.start()
-        assert d.spin_until(lambda: d.action.server_is_ready(), 30.0), d.output()
+        assert d.spin_until(ServersSettled(d.action), 30.0), d.output()
         yield d
     finally:
         d.close()
@@ -54,8 +55,14 @@ def test_action_round_trip(driver):
     assert len(feedback) >= 2 and list(feedback[-1].joint_names) == list(JOINT_NAMES)
     assert feedback[-1].progress <= 1.0 and len(feedback[-1].error) == 16
     assert driver.spin_until(lambda: driver.at(target, 0.03))
-    goals = [w for w in driver.bus.writes(ct.GOAL_POSITION.address) if w.motor_id == 0]
-    assert len(goals) >= 10 and goals[-1].value() == conversions.sim_to_ticks(target)[0]
+
+    def motor_0_goals():
+        return [w.value() for w in driver.bus.writes(ct.GOAL_POSITION.address) if w.motor_id == 0]
+
+    # The result can come a control cycle before the write of the last point's exact ticks.
+    final = conversions.sim_to_ticks(target)[0]
+    assert driver.spin_until(lambda: motor_0_goals()[-1:] == [final], 2.0), motor_0_goals()[-5:]
+    assert len(motor_0_goals()) >= 10
 
 
 @pytest.mark.parametrize("names, positions, code, text", [

@@ -1,0 +1,14 @@
+"""Sending an action goal from a test whose server has only just been discovered."""
+
+
+def send_goal_until_answered(spin_until, client, goal, feedback_callback=None, tries=3, timeout=10.0):
+    """Send ``goal`` until its goal response comes, up to ``tries`` times; return the answered future (its
+    result() is the goal handle), None if none came.
+
+    Even after `ServersSettled` a response can be lost on a loaded machine (dcubed_ros/nodes/discovery.py).
+    Only for goals whose repeat does no harm: a rejected goal, or a server that may run both."""
+    for _ in range(tries):
+        sent = client.send_goal_async(goal, feedback_callback=feedback_callback)
+        if spin_until(sent.done, timeout=timeout):
+            return sent
+    return None
