@@ -197,6 +197,26 @@ def execute_client(make_node, spin_until, python_child):
     client.destroy()
 
 
+def test_a_client_sends_only_once_the_server_has_been_ready_a_while(make_node, spin_until, python_child):
+    """ServersSettled (what the demo waits on before its first goal) is false without a server, and turns
+    true only its settle time after the server is first seen."""
+    import time
+
+    from rclpy.action import ActionClient
+
+    action_name = "/" + _unique("dcubed_test") + "/execute_trajectory"
+    client = ActionClient(make_node(_unique("settle_client")), ExecuteTrajectory, action_name)
+    settled = ServersSettled(client, settle_s=0.5)
+    assert not spin_until(settled, timeout=0.5)
+    child = python_child(EXECUTE_SERVER, action_name)
+    assert spin_until(lambda: client.server_is_ready() or child.poll() is not None, timeout=20.0), child.output()
+    seen = time.monotonic()
+    assert not settled()
+    assert spin_until(settled, timeout=5.0)
+    assert time.monotonic() - seen >= 0.5  # the wait began at the call after `seen`
+    client.destroy()
+
+
 def _execute(client, spin_until, goal):
     """Send ``goal``; return (goal accepted, final status, result, the goal's feedback list). A goal whose
     response was lost (nodes/discovery.py) is sent again: the fake server runs both, harmlessly."""
