@@ -1,4 +1,12 @@
 """Sending an action goal from a test whose server has only just been discovered."""
+from dcubed_ros.nodes.discovery import ServersSettled
+
+
+def settled_or_exited(client, child):
+    """A spin_until predicate: `client`'s server has settled (ServersSettled), or `child`, the process that
+    serves it, has exited (so a test fails at once with the child's output instead of waiting its timeout)."""
+    settled = ServersSettled(client)
+    return lambda: settled() or child.poll() is not None
 
 
 def send_goal_until_answered(spin_until, client, goal, feedback_callback=None, tries=3, timeout=10.0):

@@ -11,7 +11,7 @@ from dcubed_msgs.action import ExecuteTrajectory, Plan
 from dcubed_msgs.msg import OptimisationProgress
 from dcubed_ros.nodes.discovery import ServersSettled
 
-from action_goals import send_goal_until_answered
+from action_goals import send_goal_until_answered, settled_or_exited
 
 PROGRESS_FIELDS = {
     "header": "std_msgs/Header",
@@ -190,8 +190,7 @@ def execute_client(make_node, spin_until, python_child):
     node = make_node(_unique("execute_client"))
     client = ActionClient(node, ExecuteTrajectory, action_name)
     child = python_child(EXECUTE_SERVER, action_name)
-    settled = ServersSettled(client)
-    assert spin_until(lambda: settled() or child.poll() is not None, timeout=20.0)
+    assert spin_until(settled_or_exited(client, child), timeout=20.0)
     assert client.server_is_ready(), f"no action server; child exited {child.poll()}:\n{child.output()}"
     yield client
     client.destroy()

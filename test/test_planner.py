@@ -20,7 +20,7 @@ from dcubed_msgs.msg import OptimisationProgress
 from dcubed_ros.hand import JOINT_NAMES
 from dcubed_ros.nodes.discovery import ServersSettled
 
-from action_goals import send_goal_until_answered
+from action_goals import send_goal_until_answered, settled_or_exited
 
 CHILD = "import sys; from dcubed_ros.nodes.planner import main; sys.exit(main(sys.argv[1:]))"
 
@@ -67,8 +67,7 @@ def test_planner_plans_on_start_publishes_latched_and_serves_cancellable_plans(p
 
     # a Plan goal of 3 reverse steps, cancelled after its first feedback
     client = ActionClient(node, Plan, "/dcubed/plan")
-    settled = ServersSettled(client)
-    assert spin_until(settled, timeout=20)
+    assert spin_until(ServersSettled(client), timeout=20)
     goal = Plan.Goal(task="flip", goal_index=1, method="dcubed", profile="quick", seed=3, budget=9)
     future = client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f.feedback.progress))
     assert spin_until(lambda: future.done(), timeout=30)
@@ -112,8 +111,7 @@ def test_plan_goals_that_cannot_run_are_rejected_at_goal_time_with_the_demo_mess
     child = python_child(CHILD, "--no-plan-on-start", "--samples", "-1", "--output-dir", str(tmp_path))
     node = make_node("planner_goal_test")
     client = ActionClient(node, Plan, "/dcubed/plan")
-    settled = ServersSettled(client)
-    assert spin_until(lambda: settled() or child.poll() is not None, timeout=60), child.output()
+    assert spin_until(settled_or_exited(client, child), timeout=60), child.output()
     goals = [Plan.Goal(task="nope"), Plan.Goal(task="flip", goal_index=99), Plan.Goal(task="flip", goal_index=-1),
              Plan.Goal(task="flip", method="nope"), Plan.Goal(task="flip", profile="nope"),
              Plan.Goal(task="flip", budget=-1), Plan.Goal(task="rope", base="fixed"),
@@ -123,9 +121,7 @@ def test_plan_goals_that_cannot_run_are_rejected_at_goal_time_with_the_demo_mess
                           budget=goal.budget, samples=-1, base=goal.base or "free")
         with pytest.raises(InvalidRequest) as e:
             check_request(req)
-        # A response can be lost while the planner has not yet discovered this client's response reader
-        # (the client sees the server first; under CPU load the other direction lags): a rejected goal is
-        # idempotent, so send it again then.
+        # a rejected goal is idempotent: sent again if its response was lost (send_goal_until_answered)
         future = send_goal_until_answered(spin_until, client, goal)
         assert future is not None, f"no goal response to {goal} in 3 tries:\n{child.output()}"
         assert not future.result().accepted
@@ -167,8 +163,7 @@ def test_a_planner_stopped_during_a_plan_goal_exits_at_once_and_its_plan_process
                          "--ros-args", "-p", "arch:=cpu")
     node = make_node("planner_stop_test")
     client = ActionClient(node, Plan, "/dcubed/plan")
-    settled = ServersSettled(client)
-    assert spin_until(lambda: settled() or child.poll() is not None, timeout=60), child.output()
+    assert spin_until(settled_or_exited(client, child), timeout=60), child.output()
     future = client.send_goal_async(Plan.Goal(task="flip", goal_index=2, budget=30))
     assert spin_until(future.done, timeout=10) and future.result().accepted
     pid = int(_wait_output(child, r"planning in process (\d+)", timeout=60).group(1))
@@ -199,8 +194,7 @@ def test_a_goal_imported_from_a_mesh_is_planned_through_the_plan_action(python_c
                          "--ros-args", "-p", "render_video:=false", "-p", "arch:=cpu")
     node = make_node("planner_user_goal_test")
     client = ActionClient(node, Plan, "/dcubed/plan")
-    settled = ServersSettled(client)
-    assert spin_until(lambda: settled() or child.poll() is not None, timeout=60), child.output()
+    assert spin_until(settled_or_exited(client, child), timeout=60), child.output()
     nan = np.full((200, 3), np.nan, np.float32)
     fields = [PointField(name=n, offset=4 * i, datatype=PointField.FLOAT32, count=1) for i, n in enumerate("xyz")]
     cloud = PointCloud2(height=1, width=200, fields=fields, point_step=12, row_step=2400, data=nan.tobytes())
