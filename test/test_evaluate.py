@@ -56,7 +56,8 @@ def test_runner_resumes_tables_and_draws_the_results_sheet_from_each_saved_plan(
 def test_rows_measured_on_other_goal_files_or_settings_are_run_again_and_left_out_of_the_table():
     """Regenerated goals (another simulator) or changed method settings make the old rows another measurement:
     evaluate() runs those cells again (their keys differ) and the table and the report use only rows on the
-    goal files and settings of now. A row from before settings were recorded counts as of today's."""
+    goal files and settings of now. A row from before settings were recorded counts as of today's, unless its
+    method's code has had a revision since (planning.CODE_REVISIONS: D-Cubed's has)."""
     from dcubed_ros.optim.evaluate import current_digests, current_rows, key_of
     from dcubed_ros.optim.planning import settings_digest
     from dcubed_ros.sim.goals import version
@@ -69,8 +70,11 @@ def test_rows_measured_on_other_goal_files_or_settings_are_run_again_and_left_ou
     current = _row("dcubed", "flip", 0, 0.2)
     digest = settings_digest("dcubed", "quick", "flip", budget=30)  # a row's budget (_row: 30)
     recorded = {**_row("mppi", "flip", 0, 0.3), "settings": settings_digest("mppi", "quick", "flip")}
-    kept, left_out = current_rows([before_versions, other_goals, other_settings, current, recorded])
-    assert kept == [current, recorded] and left_out == 3
+    before_digests = [_row(m, "flip", 1, 0.4) for m in ("mppi", "dcubed")]
+    for r in before_digests:
+        del r["settings"]
+    kept, left_out = current_rows([before_versions, other_goals, other_settings, current, recorded, *before_digests])
+    assert kept == [current, recorded, before_digests[0]] and left_out == 4
     digests = current_digests()
     assert key_of(current).goals == now and key_of(before_versions) != key_of(current)
     assert key_of(current, digests).settings == digest != key_of(other_settings, digests).settings
@@ -103,7 +107,9 @@ def test_a_row_from_before_settings_were_recorded_is_stale_once_its_method_coupl
 
     real = planning.optimiser_settings
     off = lambda m, p: {k: v for k, v in real(m, p).items() if k != "coupled_hands"}
-    old = [_row("diffusion_es", task, 0, 0.3) for task in ("bun", "flip")]  # no "settings": from before digests
+    old = [_row("diffusion_es", task, 0, 0.3) for task in ("bun", "flip")]
+    for r in old:
+        del r["settings"]  # from before digests
     for settings, stale in ((off, set()), (lambda m, p: {**off(m, p), "coupled_hands": 0.5}, {"bun"})):
         monkeypatch.setattr(planning, "optimiser_settings", settings)
         digests = current_digests()
@@ -123,6 +129,22 @@ def test_a_run_budget_re_marks_the_rows_of_the_budgets_it_splits_and_no_others(m
     monkeypatch.setattr(planning, "optimiser_settings", lambda m, p: {**without, "run_budget": 30})
     split = {b: planning.settings_digest("dcubed", "quick", "flip", budget=b) for b in (30, 60, 90)}
     assert split[30] == plain[30] and split[60] != plain[60] and split[90] != plain[90] and split[60] != split[90]
+
+
+def test_a_code_revision_re_marks_its_methods_rows_and_no_others(monkeypatch):
+    """A code change that alters what a method draws from the same settings and seed bumps its entry in
+    planning.CODE_REVISIONS: that method's rows of the earlier code are then another measurement and run again;
+    the other methods' digests do not move."""
+    from dcubed_ros.optim import planning
+    from dcubed_ros.optim.evaluate import current_rows
+
+    old_code = {**_row("dcubed", "flip", 0, 0.5), "settings": planning.settings_digest("dcubed", "quick", "flip",
+                                                                                         budget=30, revision=1)}
+    new_code, other = _row("dcubed", "flip", 0, 0.6), _row("mppi", "flip", 0, 0.3)
+    assert current_rows([old_code, new_code, other]) == ([new_code, other], 1)
+    assert other["settings"] == planning.settings_digest("mppi", "quick", "flip", budget=30, revision=1)
+    monkeypatch.setitem(planning.CODE_REVISIONS, "mppi", 2)
+    assert current_rows([new_code, other]) == ([new_code], 1)
 
 
 def test_wrap_is_also_tabled_relative_to_holding_still():
@@ -173,13 +195,18 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def _row(method, task, seed, improvement, samples=0, goal=0, budget=30, curve=((9, 0.09), (18, 0.08))):
-    """A result row measured on the shipped goals (rows of other goal files are left out of tables)."""
+    """A result row measured on the shipped goals with today's settings and code, as evaluate() records one
+    (rows of other goal files or settings are left out of tables); a made-up method records no settings."""
+    from dcubed_ros.optim.planning import METHODS, settings_digest
     from dcubed_ros.sim.goals import version
 
-    return {"method": method, "task": task, "goal": goal, "seed": seed, "budget": budget, "samples": samples,
-            "profile": "quick", "goals": version(task), "normalised_improvement": improvement, "d0": 0.1,
-            "final_distance": 0.1, "in_loop_cost": curve[-1][1], "evaluations": curve[-1][0],
-            "curve": [list(c) for c in curve], "wall_s": 1.0}
+    row = {"method": method, "task": task, "goal": goal, "seed": seed, "budget": budget, "samples": samples,
+           "profile": "quick", "goals": version(task), "normalised_improvement": improvement, "d0": 0.1,
+           "final_distance": 0.1, "in_loop_cost": curve[-1][1], "evaluations": curve[-1][0],
+           "curve": [list(c) for c in curve], "wall_s": 1.0}
+    if method in METHODS:
+        row["settings"] = settings_digest(method, "quick", task, budget=budget)
+    return row
 
 
 def _ablation_rows():

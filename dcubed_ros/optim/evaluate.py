@@ -209,12 +209,13 @@ def load_results(path) -> list[dict]:
 
 def key_of(row: dict, digests=None) -> RunKey:
     """The row's key. With `digests` (current_digests), a row from before settings were recorded is taken to
-    be of the current settings without the two-hand ones (planning.TWO_HAND_SETTINGS), which came later: such
-    a row is current unless its method has since turned one on for its (two-hand) task."""
+    be of the current settings without the two-hand ones (planning.TWO_HAND_SETTINGS), which came later, and of
+    its method's first code revision (planning.CODE_REVISIONS): such a row is current unless its method has
+    since turned a two-hand setting on for its (two-hand) task, or its code has a later revision."""
     key = RunKey(*(row.get(f, "") for f in RunKey.__dataclass_fields__))
     if digests is not None and not key.settings:
         key = replace(key, settings=digests(key.method, key.profile, key.task, without_two_hand=True,
-                                            budget=key.budget))
+                                            budget=key.budget, revision=1))
     return key
 
 
@@ -225,11 +226,11 @@ def current_digests():
 
     cache = {}
 
-    def digest(method, profile, task=None, without_two_hand=False, budget=None):
-        key = (method, profile, task, without_two_hand, budget)
+    def digest(method, profile, task=None, without_two_hand=False, budget=None, revision=None):
+        key = (method, profile, task, without_two_hand, budget, revision)
         if key not in cache:
             try:
-                cache[key] = settings_digest(method, profile, task, without_two_hand, budget)
+                cache[key] = settings_digest(method, profile, task, without_two_hand, budget, revision)
             except (ValueError, KeyError, FileNotFoundError):
                 cache[key] = None
         return cache[key]

@@ -159,16 +159,25 @@ def optimiser_settings(method: str, profile: str) -> dict:
 # settings only a two-hand task reads: a one-hand task's rows do not change with them
 TWO_HAND_SETTINGS = ("coupled_hands",)
 
+# A code change that alters what a method's settings produce (the same settings and seed, other samples) bumps
+# the method's revision here; it enters the digest from 2 on, so the rows of an earlier revision become
+# another measurement, as a changed setting makes them. D-Cubed's 2 (commit 4e4b244): the first batch's extra
+# samples (fill_budget) come from a random stream of their own; before, they came from the run's own stream
+# (seed + 2^32, of which torch keeps the low 32 bits), so a row of revision 1 is not what today's code draws.
+CODE_REVISIONS = {"dcubed": 2, "dcubed_raw": 2, "dcubed_grad": 2}
+
 
 def settings_digest(method: str, profile: str, task: str | None = None, without_two_hand: bool = False,
-                    budget: int | None = None) -> str:
+                    budget: int | None = None, revision: int | None = None) -> str:
     """A short digest of `method`'s settings in `profile` (optimiser_settings): evaluation rows record it, so a
     changed setting makes the old rows another measurement instead of mixing with the new ones. The default
     budget is left out: a row keys the budget it ran at on its own. With `task`, the settings that task does
     not read are left out too (TWO_HAND_SETTINGS on a one-hand task); `without_two_hand` leaves them out for
     every task (the settings as they were before those existed). With `budget`, a method's run_budget enters
     as the restarts it makes at that budget, and not at all where it makes one run (budget 30 of run_budget
-    30 is the run without it; nor does fresh_rounds then)."""
+    30 is the run without it; nor does fresh_rounds then). A method's CODE_REVISIONS entry enters too; with
+    `revision` the digest is the one that revision's code recorded (1: the first, as rows from before
+    revisions were recorded)."""
     import hashlib
 
     unread = ("budget", "default_budget")
@@ -183,6 +192,9 @@ def settings_digest(method: str, profile: str, task: str | None = None, without_
             settings["restarts"] = restarts
         else:  # one round: how later rounds would go changes nothing
             settings.pop("fresh_rounds", None)
+    revision = CODE_REVISIONS.get(method, 1) if revision is None else int(revision)
+    if revision > 1:
+        settings["code_revision"] = revision
     text = json.dumps(settings, sort_keys=True, default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:10]
 
