@@ -287,7 +287,8 @@ def test_report_checks_the_papers_claim_per_task():
 
 def test_d_cubed_is_called_ahead_of_a_baseline_only_where_the_paired_ci_is_above_zero():
     """Per task and gradient-free baseline, on the (goal, seed) runs both have: ahead only where every
-    resampled mean difference is above 0; a difference inside the runs' spread is "not separable"."""
+    resampled mean difference is above 0; a difference inside the runs' spread is "not separable". The mean
+    difference is also given seed by seed (a seed's runs share their first draws across goals)."""
     rows = []
     for g in range(3):
         for s in range(2):
@@ -306,6 +307,8 @@ def test_d_cubed_is_called_ahead_of_a_baseline_only_where_the_paired_ci_is_above
     lo, hi = (float(v) for v in line[("Folding", "mppi")].split("[")[1].split("]")[0].split(","))
     assert 0.300 <= lo < 0.310 < hi <= 0.320
     assert line[("Flip", "mppi")].endswith("| not separable |") and "| 6 |" in line[("Flip", "mppi")]
+    assert "| +0.310 / +0.310 |" in line[("Folding", "mppi")]  # seed 0, seed 1
+    assert "| -0.100 / +0.100 |" in line[("Flip", "mppi")]  # seed 0 two runs low of three, seed 1 two high
     assert line[("Flip", "skill_mppi")].endswith("| not separable |")
     assert line[("Flip", "diffusion_es")].endswith("| ahead |")
     assert "ahead of all three gradient-free baselines (every CI above 0, on at least 6 paired runs) on 1 of 2 " \

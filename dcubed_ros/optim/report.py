@@ -406,7 +406,9 @@ def paired_difference(a, b, reps: int = 5000, seed: int = 0) -> tuple[float, flo
 def paired_markdown(rows, reps: int = 5000) -> str:
     """Per task, D-Cubed against each gradient-free baseline on the runs both have (same goal and seed): the
     mean difference with its bootstrap CI, and a verdict that says plainly where D-Cubed is not ahead: "ahead"
-    only where the whole CI is above 0, "behind" where it is below, else "not separable"."""
+    only where the whole CI is above 0, "behind" where it is below, else "not separable". The mean difference
+    is also given seed by seed: the runs of one seed share each method's first random draws across goals (no
+    method's first candidates depend on the goal), so the runs are only as many independent draws as seeds."""
     lines = ["## D-Cubed against each gradient-free baseline, task by task (paired runs)", ""]
     for profile, budget, here in dcubed_settings(rows):
         score = {(r["method"], r["task"], r["goal"], r["seed"]): float(r["normalised_improvement"]) for r in here}
@@ -421,11 +423,13 @@ def paired_markdown(rows, reps: int = 5000) -> str:
                 d = [score[("dcubed", task, g, s)] for g, s in runs]
                 b = [score[(m, task, g, s)] for g, s in runs]
                 mean, lo, hi = paired_difference(d, b, reps)
+                by_seed = " / ".join(f"{np.mean([x - y for (_, s), x, y in zip(runs, d, b) if s == seed]):+.3f}"
+                                     for seed in sorted({s for _, s in runs}))
                 verdicts[m] = "ahead" if lo > 0 else "behind" if hi < 0 else "not separable"
                 if len(runs) < MIN_CLAIM_RUNS:
                     verdicts[m] += f" (n < {MIN_CLAIM_RUNS}: no claim)"
                 table.append(f"| {task.capitalize()} | {m} | {len(runs)} | {np.mean(d):.3f} | {np.mean(b):.3f} | "
-                             f"{mean:+.3f} [{lo:+.3f}, {hi:+.3f}] | {verdicts[m]} |")
+                             f"{mean:+.3f} [{lo:+.3f}, {hi:+.3f}] | {by_seed} | {verdicts[m]} |")
             if verdicts:
                 tasks += 1
                 if len(verdicts) == len(GRADIENT_FREE) and all(v == "ahead" for v in verdicts.values()):
@@ -433,14 +437,17 @@ def paired_markdown(rows, reps: int = 5000) -> str:
         if not table:
             continue
         lines += [f"{profile} profile, budget {budget}:", "",
-                  "| task | baseline | paired runs | D-Cubed | baseline | D-Cubed - baseline [95% CI] | verdict |",
-                  "|---|---|---|---|---|---|---|", *table, "",
+                  "| task | baseline | paired runs | D-Cubed | baseline | D-Cubed - baseline [95% CI] | by seed | "
+                  "verdict |",
+                  "|---|---|---|---|---|---|---|---|", *table, "",
                   f"D-Cubed is ahead of all three gradient-free baselines (every CI above 0, on at least "
                   f"{MIN_CLAIM_RUNS} paired runs) on {len(ahead)} of {tasks} tasks"
                   + (f" ({', '.join(ahead)})" if ahead else "")
                   + f". The CI is a percentile bootstrap of the mean paired difference ({reps} resamples of the "
                   "runs); with a handful of pairs it is wide, so \"not separable\" is the honest reading of a small "
-                  "mean difference.", ""]
+                  "mean difference. It also treats the runs as independent, and they are not quite: the runs of one "
+                  "seed share each method's first random draws across goals, so where the by-seed differences "
+                  "(seed by seed, in order) disagree, the CI is narrower than the evidence.", ""]
     if len(lines) == 2:
         lines += ["No task has D-Cubed and gradient-free baseline rows on the same goals and seeds yet.", ""]
     return "\n".join(lines)
