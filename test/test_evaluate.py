@@ -292,7 +292,8 @@ def test_d_cubed_is_called_ahead_of_a_baseline_only_where_the_paired_ci_is_above
     rows = []
     for g in range(3):
         for s in range(2):
-            rows += [_row("dcubed", "folding", s, 0.6 + 0.01 * g, goal=g), _row("mppi", "folding", s, 0.3, goal=g),
+            rows += [_row("dcubed", "folding", s, 0.6 + 0.01 * g + 0.02 * s, goal=g),
+                     _row("mppi", "folding", s, 0.3, goal=g),
                      _row("skill_mppi", "folding", s, 0.4, goal=g), _row("diffusion_es", "folding", s, 0.5, goal=g)]
             noisy = 0.5 + (0.3 if (g + s) % 2 else -0.3)  # D-Cubed's flip runs straddle the baseline's
             rows += [_row("dcubed", "flip", s, noisy, goal=g), _row("mppi", "flip", s, 0.5, goal=g),
@@ -303,12 +304,12 @@ def test_d_cubed_is_called_ahead_of_a_baseline_only_where_the_paired_ci_is_above
     line = {(ln.split(" | ")[0][2:], ln.split(" | ")[1]): ln for ln in md.splitlines() if ln.startswith("| F")}
     assert set(line) == {(t, m) for t in ("Folding", "Flip") for m in ("mppi", "skill_mppi", "diffusion_es")}
     assert all(line[("Folding", m)].endswith("| ahead |") for m in ("mppi", "skill_mppi", "diffusion_es"))
-    assert "| 6 | 0.610 | 0.300 | +0.310 [" in line[("Folding", "mppi")]  # the goals' spread: 0.300 .. 0.320
+    assert "| 6 | 0.620 | 0.300 | +0.320 [" in line[("Folding", "mppi")]  # the runs' spread: 0.300 .. 0.340
     lo, hi = (float(v) for v in line[("Folding", "mppi")].split("[")[1].split("]")[0].split(","))
-    assert 0.300 <= lo < 0.310 < hi <= 0.320
+    assert 0.300 <= lo < 0.320 < hi <= 0.340
     assert line[("Flip", "mppi")].endswith("| not separable |") and "| 6 |" in line[("Flip", "mppi")]
-    assert "| +0.310 / +0.310 |" in line[("Folding", "mppi")]  # seed 0, seed 1
-    assert "| -0.100 / +0.100 |" in line[("Flip", "mppi")]  # seed 0 two runs low of three, seed 1 two high
+    assert "| s0 +0.310 / s1 +0.330 |" in line[("Folding", "mppi")]
+    assert "| s0 -0.100 / s1 +0.100 |" in line[("Flip", "mppi")]  # seed 0 two runs low of three, seed 1 two high
     assert line[("Flip", "skill_mppi")].endswith("| not separable |")
     assert line[("Flip", "diffusion_es")].endswith("| ahead |")
     assert "ahead of all three gradient-free baselines (every CI above 0, on at least 6 paired runs) on 1 of 2 " \

@@ -423,7 +423,8 @@ def paired_markdown(rows, reps: int = 5000) -> str:
                 d = [score[("dcubed", task, g, s)] for g, s in runs]
                 b = [score[(m, task, g, s)] for g, s in runs]
                 mean, lo, hi = paired_difference(d, b, reps)
-                by_seed = " / ".join(f"{np.mean([x - y for (_, s), x, y in zip(runs, d, b) if s == seed]):+.3f}"
+                diff = [x - y for x, y in zip(d, b)]
+                by_seed = " / ".join(f"s{seed} {np.mean([v for (_, s), v in zip(runs, diff) if s == seed]):+.3f}"
                                      for seed in sorted({s for _, s in runs}))
                 verdicts[m] = "ahead" if lo > 0 else "behind" if hi < 0 else "not separable"
                 if len(runs) < MIN_CLAIM_RUNS:
@@ -445,9 +446,9 @@ def paired_markdown(rows, reps: int = 5000) -> str:
                   + (f" ({', '.join(ahead)})" if ahead else "")
                   + f". The CI is a percentile bootstrap of the mean paired difference ({reps} resamples of the "
                   "runs); with a handful of pairs it is wide, so \"not separable\" is the honest reading of a small "
-                  "mean difference. It also treats the runs as independent, and they are not quite: the runs of one "
-                  "seed share each method's first random draws across goals, so where the by-seed differences "
-                  "(seed by seed, in order) disagree, the CI is narrower than the evidence.", ""]
+                  "mean difference. It also treats the runs as independent, and they are not: the runs of one seed "
+                  "share each method's first random draws across goals, so the CI is narrower than the evidence, "
+                  "most plainly where the seeds' differences (\"by seed\", s<seed> <mean difference>) disagree.", ""]
     if len(lines) == 2:
         lines += ["No task has D-Cubed and gradient-free baseline rows on the same goals and seeds yet.", ""]
     return "\n".join(lines)
