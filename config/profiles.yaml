@@ -40,9 +40,9 @@ quick:
       fill_budget: true        # what K whole evaluations leave of a --budget goes to the first batch (30: 13 + 8 + 1
                                #   + 8 where it spent 25), so D-Cubed spends the rollouts the baselines spend
       coupled_hands: 0.5       # two-hand tasks: half of every batch drives both hands by one mirrored skill trajectory
-                               #   (a deviation, measured: Bun 0.015 -> 0.043 at 30, +0.027 [+0.005, +0.055]; Rope and
-                               #   Dumpling level; docs/eval/README.md, fifth and twelfth parts -- the fifth's 0.031 ->
-                               #   0.191 was an older draw). Every method has the option; skill-MPPI measured worse with it,
+                               #   (a deviation, measured at 30: Bun 0.015 -> 0.043, +0.027 [+0.005, +0.055]; Rope 0.203
+                               #   -> 0.330, Dumpling 0.167 -> 0.137, both within their CIs; docs/eval/README.md, twelfth
+                               #   part). Every method has the option; skill-MPPI measured worse with it,
                                #   Diffusion-ES and MPPI better
       run_budget: 30           # a budget of 60 or more runs in rounds of 30 (90: three), each with a fresh first batch,
                                #   refining the best of all rounds so far (a deviation, measured at 90 on all six tasks:
