@@ -5,10 +5,15 @@ The play data is task-agnostic (it never contains the demonstrations), so this m
 learned from play can express the motions the tasks need -- every skill-based planner is capped by it.
 
     python -m dcubed_ros.skills.coverage --tasks folding,flip [--checkpoints DIR]   # prints a Markdown table
+    python -m dcubed_ros.skills.coverage --vae runs/skills/quick/vae.pt            # a VAE before its LDM exists
+
+Reconstruction is the VAE's alone (the LDM only normalises the latents, which encoding and decoding undo), so a
+VAE is measured before an LDM is trained on its latents.
 """
 from __future__ import annotations
 
 import argparse
+import sys
 
 import numpy as np
 import torch
@@ -17,10 +22,21 @@ from ..hand import NUM_JOINTS
 from ..optim.cost import ShapeCost, normalised_improvement
 from ..sim import goals as goal_store
 from ..sim.tasks import TASKS, get_task, make_simulator
+from . import checkpoint as ckpt
 from .pretrained import load_skills
+from .vae import SkillVAE, VAEConfig
 
 
-def reconstruct(skills, actions: np.ndarray, n_hands: int, fixed_base: bool) -> np.ndarray:
+def load_vae(path, profile: str = "quick") -> SkillVAE:
+    """A VAE checkpoint on its own (CheckpointError naming the file when it is missing, corrupt or of another
+    profile)."""
+    data = ckpt.load(path, "vae", profile=profile)
+    vae = SkillVAE(VAEConfig(**data["model_config"]))
+    vae.load_state_dict(data["model"])
+    return vae.eval()
+
+
+def reconstruct(vae: SkillVAE, actions: np.ndarray, n_hands: int, fixed_base: bool) -> np.ndarray:
     """Task actions (B, T, hands * A) -> the VAE's reconstruction in the same contract (each hand's 22-number
     actions encoded to 15 skill latents and decoded; a fixed-base task's 16 joints padded with zero base)."""
     B, T, _ = actions.shape
@@ -28,20 +44,20 @@ def reconstruct(skills, actions: np.ndarray, n_hands: int, fixed_base: bool) -> 
     if fixed_base:
         per = np.concatenate([per, np.zeros(per.shape[:2] + (6,))], axis=-1)
     with torch.no_grad():
-        rec = skills.decode(skills.encode(torch.as_tensor(per, dtype=torch.float32))).numpy()
+        rec = vae.decode_trajectory(vae.encode_trajectory(torch.as_tensor(per, dtype=torch.float32))).numpy()
     if fixed_base:
         rec = rec[..., :NUM_JOINTS]
     return rec.reshape(B, n_hands, T, -1).transpose(0, 2, 1, 3).reshape(B, T, -1).astype(np.float64)
 
 
-def task_coverage(task: str, skills, profile: str = "quick", arch: str | None = "cpu", demos=None) -> list[dict]:
+def task_coverage(task: str, vae: SkillVAE, profile: str = "quick", arch: str | None = "cpu", demos=None) -> list[dict]:
     """For each demonstration (default all five): its improvement, its reconstruction's, their ratio and the
     reconstruction's action MSE."""
     spec = get_task(task)
     data = goal_store.load(task, profile)
     idx = list(range(len(data["actions"]))) if demos is None else list(demos)
     demo = data["actions"][idx].astype(np.float64)
-    rec = reconstruct(skills, demo, spec.n_hands, spec.fixed_base)
+    rec = reconstruct(vae, demo, spec.n_hands, spec.fixed_base)
     sim = make_simulator(task, profile, n_envs=2 * len(idx), arch=arch)
     try:
         final = sim.rollout(np.concatenate([demo, rec]))
@@ -61,13 +77,22 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", default="all", help="comma-separated tasks (default: all six)")
     p.add_argument("--checkpoints", help="folder of vae.pt and ldm.pt (default: the shipped quick ones)")
+    p.add_argument("--vae", help="a vae.pt to measure on its own (instead of --checkpoints)")
+    p.add_argument("--demos", help="comma-separated demonstration indices (default: all five)")
     p.add_argument("--profile", default="quick", choices=["quick", "paper"])
     args = p.parse_args(argv)
-    skills = load_skills(args.profile, args.checkpoints)
+    demos = None if args.demos is None else [int(d) for d in args.demos.split(",")]
+    if args.vae and args.checkpoints:
+        p.error("--vae and --checkpoints: give one")
+    try:
+        vae = load_vae(args.vae, args.profile) if args.vae else load_skills(args.profile, args.checkpoints).vae
+    except ckpt.CheckpointError as e:
+        print(f"coverage: {e}", file=sys.stderr)
+        return 2
     tasks = list(TASKS) if args.tasks == "all" else args.tasks.split(",")
     print("| task | demo | demo improvement | reconstruction | share | action MSE |\n|---|---|---|---|---|---|")
     for task in tasks:
-        for r in task_coverage(task, skills, args.profile):
+        for r in task_coverage(task, vae, args.profile, demos=demos):
             print(f"| {task} | {r['demo']} | {r['demo_improvement']:.3f} | {r['reconstruction_improvement']:.3f} | "
                   f"{r['share']:.2f} | {r['action_mse']:.4f} |", flush=True)
     return 0

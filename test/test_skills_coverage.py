@@ -1,0 +1,60 @@
+"""Coverage (dcubed_ros/skills/coverage.py): a task demonstration encoded and decoded by the skill VAE alone,
+rolled out, against the demonstration itself -- the measure of whether play data covers a task (issue 18's
+bar). The bar itself (0.9 of every demonstration's improvement) is not met by the shipped skills
+(docs/skills.md); these tests hold the tool to what its table says."""
+import numpy as np
+import pytest
+import torch
+
+from dcubed_ros.skills.coverage import load_vae, main, reconstruct
+from dcubed_ros.skills.pretrained import load_skills
+from dcubed_ros.skills.settings import shipped_dir
+from dcubed_ros.sim import goals as goal_store
+
+
+@pytest.fixture(scope="module")
+def skills():
+    torch.set_num_threads(1)
+    return load_skills("quick")
+
+
+def test_reconstruction_needs_no_ldm(skills):
+    """The LDM only normalises latents, which encoding and decoding undo: the VAE alone reconstructs as the
+    VAE-and-LDM pair does, so a VAE can be measured before an LDM is trained on it."""
+    demo = goal_store.load("folding", "quick")["actions"][:2].astype(np.float64)
+    alone = reconstruct(load_vae(shipped_dir("quick") / "vae.pt"), demo, 1, False)
+    with torch.no_grad():
+        pair = skills.decode(skills.encode(torch.as_tensor(demo, dtype=torch.float32))).numpy()
+    assert alone.shape == demo.shape
+    np.testing.assert_allclose(alone, pair, atol=1e-4)
+    assert np.mean((alone - demo) ** 2) < np.mean(demo ** 2)  # it is a reconstruction, not zeros
+
+
+def test_each_hand_is_rebuilt_from_its_own_actions(skills):
+    """A two-hand demonstration's 44 numbers are two hands' 22: each comes back in its own columns."""
+    demo = goal_store.load("bun", "quick")["actions"][:1].astype(np.float64)
+    rec = reconstruct(skills.vae, demo, 2, False)
+    own = [np.mean((rec[..., h * 22:(h + 1) * 22] - demo[..., h * 22:(h + 1) * 22]) ** 2) for h in (0, 1)]
+    swapped = [np.mean((rec[..., h * 22:(h + 1) * 22] - demo[..., (1 - h) * 22:(2 - h) * 22]) ** 2) for h in (0, 1)]
+    assert max(own) < min(swapped), (own, swapped)
+
+
+def test_the_command_measures_a_vae_on_its_own(capsys):
+    """`coverage --vae FILE --demos 3` rolls out Flip's fourth demonstration and its reconstruction: the
+    shipped VAE keeps most of that demonstration's improvement (0.94 of it in docs/skills.md's table)."""
+    assert main(["--vae", str(shipped_dir("quick") / "vae.pt"), "--tasks", "flip", "--demos", "3"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| flip |")]
+    assert len(rows) == 1
+    demo_improvement, share = float(rows[0].split("|")[3]), float(rows[0].split("|")[5])
+    assert demo_improvement > 0.5 and share > 0.7, rows[0]
+
+
+def test_a_missing_vae_names_the_file(tmp_path, capsys):
+    assert main(["--vae", str(tmp_path / "vae.pt"), "--tasks", "flip"]) == 2
+    assert f"vae checkpoint {tmp_path / 'vae.pt'} does not exist" in capsys.readouterr().err
+
+
+def test_vae_and_checkpoints_together_are_refused(capsys):
+    with pytest.raises(SystemExit):
+        main(["--vae", "a.pt", "--checkpoints", "dir"])
+    assert "give one" in capsys.readouterr().err
