@@ -54,6 +54,13 @@ def test_a_missing_vae_names_the_file(tmp_path, capsys):
     assert f"vae checkpoint {tmp_path / 'vae.pt'} does not exist" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("args, message", [(["--tasks", "flip", "--demos", "7"], "flip has demonstrations 0..4"),
+                                           (["--tasks", "bunn"], "unknown task 'bunn'")])
+def test_a_task_or_demonstration_that_is_not_there_is_named(args, message, capsys):
+    assert main(args) == 2
+    assert message in capsys.readouterr().err
+
+
 def test_vae_and_checkpoints_together_are_refused(capsys):
     with pytest.raises(SystemExit):
         main(["--vae", "a.pt", "--checkpoints", "dir"])

@@ -55,7 +55,10 @@ def task_coverage(task: str, vae: SkillVAE, profile: str = "quick", arch: str | 
     reconstruction's action MSE."""
     spec = get_task(task)
     data = goal_store.load(task, profile)
-    idx = list(range(len(data["actions"]))) if demos is None else list(demos)
+    n = len(data["actions"])
+    idx = list(range(n)) if demos is None else [int(d) for d in demos]
+    if not idx or any(not 0 <= d < n for d in idx):
+        raise ValueError(f"{task} has demonstrations 0..{n - 1}; asked for {idx}")
     demo = data["actions"][idx].astype(np.float64)
     rec = reconstruct(vae, demo, spec.n_hands, spec.fixed_base)
     sim = make_simulator(task, profile, n_envs=2 * len(idx), arch=arch)
@@ -81,7 +84,10 @@ def main(argv=None) -> int:
     p.add_argument("--demos", help="comma-separated demonstration indices (default: all five)")
     p.add_argument("--profile", default="quick", choices=["quick", "paper"])
     args = p.parse_args(argv)
-    demos = None if args.demos is None else [int(d) for d in args.demos.split(",")]
+    try:
+        demos = None if args.demos is None else [int(d) for d in args.demos.split(",")]
+    except ValueError:
+        p.error(f"--demos takes comma-separated indices, e.g. 0,3; got {args.demos!r}")
     if args.vae and args.checkpoints:
         p.error("--vae and --checkpoints: give one")
     try:
@@ -92,7 +98,12 @@ def main(argv=None) -> int:
     tasks = list(TASKS) if args.tasks == "all" else args.tasks.split(",")
     print("| task | demo | demo improvement | reconstruction | share | action MSE |\n|---|---|---|---|---|---|")
     for task in tasks:
-        for r in task_coverage(task, vae, args.profile, demos=demos):
+        try:
+            rows = task_coverage(task, vae, args.profile, demos=demos)
+        except ValueError as e:  # an unknown task, or demonstrations it does not have
+            print(f"coverage: {e}", file=sys.stderr)
+            return 2
+        for r in rows:
             print(f"| {task} | {r['demo']} | {r['demo_improvement']:.3f} | {r['reconstruction_improvement']:.3f} | "
                   f"{r['share']:.2f} | {r['action_mse']:.4f} |", flush=True)
     return 0
