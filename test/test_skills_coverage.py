@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from dcubed_ros.skills.coverage import load_vae, main, reconstruct
-from dcubed_ros.skills.pretrained import load_skills
+from dcubed_ros.skills.coverage import main, reconstruct
+from dcubed_ros.skills.pretrained import load_skills, load_vae
 from dcubed_ros.skills.settings import shipped_dir
 from dcubed_ros.sim import goals as goal_store
 

@@ -23,17 +23,8 @@ from ..optim.cost import ShapeCost, normalised_improvement
 from ..sim import goals as goal_store
 from ..sim.tasks import TASKS, get_task, make_simulator
 from . import checkpoint as ckpt
-from .pretrained import load_skills
-from .vae import SkillVAE, VAEConfig
-
-
-def load_vae(path, profile: str = "quick") -> SkillVAE:
-    """A VAE checkpoint on its own (CheckpointError naming the file when it is missing, corrupt or of another
-    profile)."""
-    data = ckpt.load(path, "vae", profile=profile)
-    vae = SkillVAE(VAEConfig(**data["model_config"]))
-    vae.load_state_dict(data["model"])
-    return vae.eval()
+from .pretrained import load_skills, load_vae
+from .vae import SkillVAE
 
 
 def reconstruct(vae: SkillVAE, actions: np.ndarray, n_hands: int, fixed_base: bool) -> np.ndarray:

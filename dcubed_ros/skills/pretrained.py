@@ -114,6 +114,26 @@ class Skills(TrajectoryDiffusion):
         return self.ldm.normalise(self.vae.encode_trajectory(actions))
 
 
+def vae_from_checkpoint(data: dict, device="cpu") -> SkillVAE:
+    """The VAE of a checkpoint's contents (checkpoint.load), in eval mode."""
+    model = SkillVAE(VAEConfig(**data["model_config"]))
+    model.load_state_dict(data["model"])
+    return model.to(device).eval()
+
+
+def ldm_from_checkpoint(data: dict, device="cpu") -> LatentDiffusion:
+    """The LDM of a checkpoint's contents (checkpoint.load), in eval mode."""
+    model = LatentDiffusion(LDMConfig(**data["model_config"]))
+    model.load_state_dict(data["model"])
+    return model.to(device).eval()
+
+
+def load_vae(path, profile: str = "quick", device="cpu") -> SkillVAE:
+    """A VAE checkpoint on its own, without an LDM (what coverage measures). Raises CheckpointError naming the
+    file when it is missing, corrupt or of another profile."""
+    return vae_from_checkpoint(ckpt.load(path, "vae", profile=profile), device)
+
+
 def load_skills(profile: str = "quick", directory=None, device="cpu") -> Skills:
     """Load <directory>/vae.pt and <directory>/ldm.pt (default: the package's shipped checkpoints of the
     profile). Raises CheckpointError naming the file when one is missing, corrupt, of another profile, or
@@ -125,8 +145,4 @@ def load_skills(profile: str = "quick", directory=None, device="cpu") -> Skills:
     if ldata.get("vae_hash") != ckpt.state_hash(vdata["model"]):
         raise ckpt.CheckpointError(f"{lpath} was trained on the latents of another VAE than {vpath}; "
                                    "retrain the LDM (dcubed train ldm) or use its VAE")
-    vae = SkillVAE(VAEConfig(**vdata["model_config"]))
-    vae.load_state_dict(vdata["model"])
-    ldm = LatentDiffusion(LDMConfig(**ldata["model_config"]))
-    ldm.load_state_dict(ldata["model"])
-    return Skills(vae, ldm, profile, (vpath, lpath)).to(device)
+    return Skills(vae_from_checkpoint(vdata), ldm_from_checkpoint(ldata), profile, (vpath, lpath)).to(device)

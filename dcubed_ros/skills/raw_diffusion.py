@@ -42,7 +42,7 @@ import torch
 from . import checkpoint as ckpt
 from .ldm import LatentDiffusion, LDMConfig
 from .play_data import ACTION_DIM, PlayData
-from .pretrained import TrajectoryDiffusion
+from .pretrained import TrajectoryDiffusion, ldm_from_checkpoint
 from .settings import shipped_dir
 
 FILENAME = "raw_ldm.pt"
@@ -134,8 +134,7 @@ def load_raw_actions(profile: str = "quick", directory=None, device="cpu") -> Ra
     path = directory / FILENAME
     data = ckpt.load(path, "raw_ldm", profile=profile)
     action_dim = int(data.get("action_dim", ACTION_DIM))
-    ldm = LatentDiffusion(LDMConfig(**data["model_config"]))
-    ldm.load_state_dict(data["model"])
+    ldm = ldm_from_checkpoint(data)
     if "chunk" in data and ldm.cfg.latent_dim != int(data["chunk"]) * action_dim:
         raise ckpt.CheckpointError(f"{path}: tokens of {ldm.cfg.latent_dim} numbers, but chunk {data['chunk']} x "
                                    f"{action_dim} actions recorded")

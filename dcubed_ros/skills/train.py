@@ -30,6 +30,7 @@ import torch
 from . import checkpoint as ckpt
 from .ldm import LatentDiffusion, LDMConfig
 from .play_data import PlayData
+from .pretrained import vae_from_checkpoint
 from .raw_diffusion import action_stats, build_raw_ldm, set_action_stats, to_tokens
 from .settings import shipped_play_path, skills_profile
 from .vae import SkillVAE, VAEConfig
@@ -70,18 +71,6 @@ def build_ldm(cfg: dict, latent_dim: int) -> LatentDiffusion:
                                      dropout=m["dropout"], diffusion_steps=m["diffusion_steps"],
                                      cosine_s=m["cosine_s"], max_beta=m["max_beta"], skip=m.get("skip", True),
                                      loss_weight=m.get("loss_weight", "snr+1")))
-
-
-def vae_from_checkpoint(data: dict, device="cpu") -> SkillVAE:
-    model = SkillVAE(VAEConfig(**data["model_config"]))
-    model.load_state_dict(data["model"])
-    return model.to(device).eval()
-
-
-def ldm_from_checkpoint(data: dict, device="cpu") -> LatentDiffusion:
-    model = LatentDiffusion(LDMConfig(**data["model_config"]))
-    model.load_state_dict(data["model"])
-    return model.to(device).eval()
 
 
 @torch.no_grad()
