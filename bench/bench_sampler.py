@@ -14,7 +14,9 @@ skill latents, the VAE's prior, instead of LDM samples) and `-shareP` (with -fil
 P% of the budget, K fewer evaluations) and `-cpP` (two-hand tasks: P% of every batch move both hands by one
 mirrored skill trajectory, DCubedConfig.coupled_hands) and `-rN` (the budget split into N rounds,
 DCubedConfig.restarts) and `-refine` (with -rN: the rounds after the first refine the best so far, no first
-batch of their own, DCubedConfig.fresh_rounds false), e.g. samples100-b7-fill-x0. Each prints one JSON
+batch of their own, DCubedConfig.fresh_rounds false) and `-scr` (with -fill: the first batch screened on
+the profile's screening simulator, DCubedConfig.screen; `-scrN` keeps its N best, default 2), e.g.
+samples100-b7-fill-x0. Each prints one JSON
 line per run (and appends it to --out).
 """
 from __future__ import annotations
@@ -26,6 +28,7 @@ import time
 import numpy as np
 import torch
 
+from dcubed_ros import config
 from dcubed_ros.optim.dcubed import DCubed, DCubedConfig
 from dcubed_ros.optim.problem import Problem
 from dcubed_ros.skills.pretrained import load_skills
@@ -56,6 +59,10 @@ def variant(name: str, samples: int) -> dict:
             out["first_iid"] = int(extra[3:])
         elif extra.startswith("cp") and extra[2:].isdigit():
             out["coupled_hands"] = int(extra[2:]) / 100
+        elif extra.startswith("scr") and (extra[3:].isdigit() or not extra[3:]):
+            out["screen"] = True
+            if extra[3:]:
+                out["screen_keep"] = int(extra[3:])
         elif extra == "refine":
             out["fresh_rounds"] = False
         elif extra.startswith("r") and extra[1:].isdigit():
@@ -63,7 +70,7 @@ def variant(name: str, samples: int) -> dict:
         elif extra.startswith("b") and extra[1:].isdigit():
             out["samples"] = int(extra[1:])
         else:
-            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, cpP, rN or refine)")
+            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, cpP, rN, refine or scrN)")
     return out
 
 
@@ -79,7 +86,8 @@ def main():
     args = ap.parse_args()
     torch.set_num_threads(1)
     skills = load_skills("quick", args.checkpoints)
-    configs = {name: DCubedConfig(**variant(name, args.samples)).fit_budget(args.budget)
+    screen_cost = float(config.profile("quick")["optim"]["screen_rollout_cost"])
+    configs = {name: DCubedConfig(**variant(name, args.samples), screen_cost=screen_cost).fit_budget(args.budget)
                for name in args.variants.split(",")}
     for name, cfg in configs.items():
         if name.split("-")[0] == "prior":  # one evaluation: the whole budget as clean samples
@@ -88,14 +96,16 @@ def main():
     for cell in args.cells.split(","):
         task, goal = cell.split(":")
         prob = Problem(task, int(goal), "quick", n_envs=n_envs, arch="cpu")  # smaller batches step fewer envs
+        n_screen = max(c.screen_samples if c.screening() else 0 for c in configs.values())
+        screen = Problem(task, int(goal), "quick", n_envs=n_screen, arch="cpu", screen=True) if n_screen else None
         for seed in [int(s) for s in args.seeds.split(",")]:
             for name, cfg in configs.items():
                 cfg.seed = seed
                 start = time.perf_counter()
-                res = DCubed(skills, prob, None, cfg).run()
+                res = DCubed(skills, prob, None, cfg, screen_problem=screen).run()
                 final = prob.rollout(res.actions[None])[0]
                 row = {"task": task, "goal": int(goal), "seed": seed, "variant": name, "B": cfg.samples,
-                       "first_batch": cfg.first_batch(),
+                       "first_batch": cfg.first_batch(), "screened": cfg.screen_samples if cfg.screening() else 0,
                        "K": cfg.eval_steps, "budget": args.budget, "rollouts": res.evaluations,
                        "improvement": float(prob.improvement(final)), "in_loop_cost": res.cost,
                        "first_batch_best": res.history[0].batch_best, "wall_s": time.perf_counter() - start,
@@ -105,6 +115,8 @@ def main():
                     with open(args.out, "a") as f:
                         f.write(json.dumps(row) + "\n")
         prob.close()
+        if screen is not None:
+            screen.close()
 
 
 if __name__ == "__main__":

@@ -31,6 +31,10 @@ quick:
     # `bench/bench_gradients.py --task folding --batches 1,4` (2026-12-17, 2 cores): (forward + backward) /
     # batched forward = 5.7 at B = 1, 9.2 at B = 4; the lower one, rounded up, is charged.
     gradient_rollout_cost: 6.0
+    # A rollout on the screening simulator (screen_sim below) is charged this many plain ones (dcubed screen).
+    # Measured by `bench/bench_screen.py` (2026-12-21, 2 cores, B = 21): screening / quick rollout time 0.19 (Bun)
+    # to 0.30 (Flip); the highest, rounded up, is charged.
+    screen_rollout_cost: 0.3
     dcubed:
       samples: 8               # B candidates per evaluation
       eval_steps: 10           # K of the LDM's 200 reverse steps roll out and select: 10 x 8 + 8 means = 88 rollouts
@@ -113,6 +117,14 @@ quick:
     # had per substep of this length (the quick profile's dt before substeps were sized by the material)
     contact_dt: 1.0e-4
     particles: 2000            # per 10k-particle object of the paper profile (tasks scale by this)
+  # The screening simulator: the same scenes on a coarser grid with fewer particles (the same floor height, 2/32 =
+  # 3/48, and particles per cell), a first look at many candidates for a fraction of a rollout (dcubed screen:
+  # true). Its costs rank LDM samples as the quick simulator's do (Spearman 0.9 on Folding and Bun) and it put
+  # the quick simulator's best of 16 first or second on every goal measured (bench/bench_screen.py).
+  screen_sim:
+    n_grid: 32
+    bound: 2
+    particles: 600
 
 paper:
   optim:

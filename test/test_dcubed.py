@@ -241,6 +241,51 @@ def test_the_first_batch_can_mix_in_the_vae_prior():
         DCubedConfig(first_iid=2)  # the paper's start has no first batch of clean samples
 
 
+def test_the_first_batch_can_be_screened_on_a_cheaper_simulator():
+    """screen: the first batch's clean samples are rolled out on the screening problem (charged screen_cost
+    each), and only the screen_keep lowest-cost of them are rolled out for real as the first evaluation; the
+    first B screened are the samples a run without screening draws, the budget is the same and spent."""
+    skills = load_skills("quick")
+    cfg = DCubedConfig(samples=3, seed=4, start="samples", fill_budget=True, screen=True, screen_keep=2,
+                       screen_cost=0.25).fit_budget(12)
+    # without screening the first batch is 5 (test above); 5 - 2 kept, at 0.25 a screening rollout, screens 12
+    assert (cfg.eval_steps, cfg.screen_samples, cfg.first_batch(), cfg.first_charge(), cfg.budget()) == (3, 12, 2, 5, 12)
+    screen, toy = CountingToy(12), CountingToy(4)
+    res = DCubed(skills, toy, None, cfg, screen_problem=screen).run()
+    assert [len(a) for a in screen.seen] == [12] and [len(a) for a in toy.seen] == [2, 3, 4]
+    np.testing.assert_allclose(screen.seen[0][:3], plain_first(skills), atol=1e-5)
+    order = np.argsort(screen.costs())
+    np.testing.assert_allclose(toy.seen[0], screen.seen[0][order[:2]], atol=1e-6)  # the two best, best first
+    assert res.evaluations == pytest.approx(12.0)
+    assert res.cost <= toy.costs([toy.seen[0]]).min()
+    with pytest.raises(ValueError, match="screening 12 candidates needs a screening problem"):
+        DCubed(skills, toy, None, cfg)
+    with pytest.raises(ValueError, match="screen is the first batch"):
+        DCubedConfig(screen=True)  # the paper's start has no first batch of clean samples
+    with pytest.raises(ValueError, match="screen_keep must be 1 to B = 3"):
+        DCubedConfig(samples=3, start="samples", screen=True, screen_keep=4)
+    # a budget that leaves too little to screen more than B runs unscreened
+    small = DCubedConfig(samples=3, start="samples", fill_budget=True, screen=True, screen_cost=0.5).fit_budget(10)
+    assert not small.screening() and small.first_batch() == small.first_samples
+
+
+def test_the_screening_simulator_is_coarser_and_scores_the_start_as_the_quick_one_does():
+    """Problem(screen=True): the profile's screen_sim (coarser grid, fewer particles) with the same goal; the
+    start's in-loop distance to the goal is the quick simulator's to within a tenth."""
+    from dcubed_ros import config
+
+    settings = config.profile("quick")["screen_sim"]
+    fine = Problem("folding", 0, "quick", n_envs=1, arch="cpu")
+    coarse = Problem("folding", 0, "quick", n_envs=1, arch="cpu", screen=True)
+    try:
+        assert coarse.sim.N == settings["particles"] < fine.sim.N
+        assert coarse.sim.mpm.n_grid == settings["n_grid"] < fine.sim.mpm.n_grid
+        np.testing.assert_array_equal(coarse.goal, fine.goal)
+        assert coarse.d0_in_loop == pytest.approx(fine.d0_in_loop, rel=0.1)
+    finally:
+        fine.close(), coarse.close()
+
+
 class TwoHandToy(CountingToy):
     def __init__(self, n_envs):
         super().__init__(n_envs)

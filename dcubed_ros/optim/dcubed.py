@@ -143,6 +143,13 @@ class DCubedConfig:
     restarts: int = 1  # rounds the budget is split into (module doc): fresh first batch, refine the best so far
     run_budget: int = 0  # fit_budget: restarts = budget // run_budget rounds (at least 1); 0 = restarts as given
     fresh_rounds: bool = True  # False: rounds after the first refine the best so far, no first batch (module doc)
+    # start: samples -- screen the first batch on the profile's coarser simulator (module doc): screen_samples
+    # clean LDM samples rolled out there at screen_cost plain rollouts each, the screen_keep best of them rolled
+    # out for real as the first evaluation. With fill_budget, fit_budget sizes screen_samples from the budget.
+    screen: bool = False
+    screen_samples: int = 0
+    screen_keep: int = 2
+    screen_cost: float = 1.0  # plain rollouts a screening rollout is charged (optim.screen_rollout_cost)
 
     def __post_init__(self):
         if self.schedule not in SCHEDULES:
@@ -174,6 +181,11 @@ class DCubedConfig:
             raise ValueError(f"dcubed: coupled_hands is a share of the candidates in [0, 1] (got {self.coupled_hands})")
         if not self.fresh_rounds and self.start != "samples":
             raise ValueError("dcubed: fresh_rounds: false leaves out the later rounds' first batch (start: samples)")
+        if self.screen and self.start != "samples":
+            raise ValueError("dcubed: screen is the first batch of start: samples")
+        if self.screen and not (1 <= self.screen_keep <= self.samples and self.screen_cost > 0):
+            raise ValueError(f"dcubed: screen_keep must be 1 to B = {self.samples} and screen_cost > 0 (got "
+                             f"{self.screen_keep}, {self.screen_cost})")
         if self.restarts < 1 or self.run_budget < 0:
             raise ValueError(f"dcubed: restarts must be >= 1 and run_budget >= 0 (got {self.restarts}, "
                              f"{self.run_budget})")
@@ -187,8 +199,19 @@ class DCubedConfig:
         return coupled_indices(n, self.coupled_hands)
 
     def first_batch(self) -> int:
-        """Candidates of the first evaluation (B unless first_samples says otherwise)."""
-        return self.first_samples or self.samples
+        """Candidates of the first evaluation (B unless first_samples says otherwise); with screening, the
+        screened candidates the first evaluation rolls out for real."""
+        return self.screen_keep if self.screening() else self.first_samples or self.samples
+
+    def screening(self) -> bool:
+        """Whether the first batch is screened: screen on, with more candidates to screen than B."""
+        return self.screen and self.screen_samples > self.samples
+
+    def first_charge(self) -> float:
+        """Rollouts the first evaluation is charged: its candidates, and the screening rollouts before it."""
+        if self.screening():
+            return self.screen_samples * self.screen_cost + self.screen_keep
+        return self.first_batch()
 
     def rollouts(self, total: int) -> int:
         """Rollouts of a run of `total` evaluations: B each (the first first_batch()), one per mean rolled out
@@ -196,12 +219,12 @@ class DCubedConfig:
         and the first with start: samples), plus gradient_cost per guided step."""
         at_zero = 0 if self.schedule == "strided" else min(total, 1 + (self.start == "samples"))
         guided = sum(self.guided(k, total) for k in range(1, total + 1))
-        first_extra = self.first_batch() - self.samples if total else 0
+        first_extra = self.first_charge() - self.samples if total else 0
         return total * (self.samples + 1) - at_zero + guided * self.gradient_cost + first_extra
 
     def first_iid_count(self) -> int:
         """The first batch's iid prior latents: first_iid, at most the whole first batch."""
-        return min(self.first_iid, self.first_batch())
+        return min(self.first_iid, self.screen_samples if self.screening() else self.first_batch())
 
     def steps_for_budget(self, budget: int) -> int:
         """The most evaluations whose rollouts fit the budget (at least 1)."""
@@ -219,7 +242,7 @@ class DCubedConfig:
         if self.run_budget:
             self.restarts = restarts_for(budget, self.run_budget)
         whole, budget = budget, budget // self.restarts
-        self.first_samples = 0
+        self.first_samples, self.screen_samples = 0, 0
         filling = self.fill_budget and self.start == "samples"
         reserved = max(0, round(self.first_share * budget) - self.samples) if filling else 0
         self.eval_steps = self.steps_for_budget(budget - reserved)
@@ -231,6 +254,11 @@ class DCubedConfig:
             self.restarts = 1 + int(left // refine)
             if filling:
                 self.first_samples += int(left % refine)
+        if self.screen and self.start == "samples":
+            # what the first batch would roll out for real, spent instead on screen_keep real rollouts and as many
+            # screening rollouts as the rest pays for
+            fine = self.first_samples or self.samples
+            self.screen_samples = int((fine - self.screen_keep) / self.screen_cost + 1e-9)
         return self
 
     def refines(self, r: int) -> bool:
@@ -240,7 +268,7 @@ class DCubedConfig:
     def round_rollouts(self, r: int) -> int:
         """Rollouts of round r: a whole run's, or without its first batch where it only refines."""
         whole = self.rollouts(self.eval_steps)
-        return whole - self.first_batch() if self.refines(r) else whole
+        return whole - self.first_charge() if self.refines(r) else whole
 
     def round_evaluations(self, r: int) -> int:
         """Evaluations round r reports: K, or K - 1 where it only refines."""
@@ -307,15 +335,21 @@ def evaluation_steps(n_steps: int, k: int, first: int | None = None) -> list[int
 
 class DCubed:
     """Optimise one task problem with the skills' LDM; `problem` scores up to its n_envs candidates at once
-    and `mean_problem` the predicted means, one at a time (None: `problem`, in its first environment)."""
+    and `mean_problem` the predicted means, one at a time (None: `problem`, in its first environment);
+    `screen_problem`, the same goal on the screening simulator (Problem(screen=True)), screens the first batch."""
 
-    def __init__(self, skills, problem, mean_problem=None, cfg: DCubedConfig | None = None, grad_problem=None):
+    def __init__(self, skills, problem, mean_problem=None, cfg: DCubedConfig | None = None, grad_problem=None,
+                 screen_problem=None):
         self.skills, self.problem = skills, problem
         self.mean_problem = problem if mean_problem is None else mean_problem
         self.cfg = cfg or DCubedConfig()
         self.grad_problem = grad_problem  # a one-environment DifferentiableProblem, for the guided ablation
+        self.screen_problem = screen_problem
         if self.cfg.guidance_scale > 0 and grad_problem is None:
             raise ValueError("gradient guidance (guidance_scale > 0) needs a differentiable problem")
+        if self.cfg.screening() and (screen_problem is None or screen_problem.n_envs < self.cfg.screen_samples):
+            raise ValueError(f"screening {self.cfg.screen_samples} candidates needs a screening problem of as many "
+                             f"environments (got {getattr(screen_problem, 'n_envs', None)})")
         if problem.n_envs < self.cfg.first_batch():
             raise ValueError(f"problem simulates {problem.n_envs} candidates, D-Cubed samples {self.cfg.first_batch()}")
         self.n_hands = problem.spec.n_hands
@@ -393,7 +427,8 @@ class DCubed:
             # best one re-noised to restart_step, q(z_top | z_best), where the other K - 1 evaluations begin.
             # Samples beyond B come from a generator of their own: the first B are those a run of B alone
             # draws, and where none of the extra ones is best the run goes on as that run would.
-            z, extra = self._couple(self._noise()), cfg.first_batch() - cfg.samples
+            drawn = cfg.screen_samples if cfg.screening() else cfg.first_batch()
+            z, extra = self._couple(self._noise()), drawn - cfg.samples
             extra_gen = None
             if extra > 0:
                 extra_gen = torch.Generator(device=sk.device).manual_seed(stream_seed(self._seed, EXTRA_STREAM))
@@ -405,6 +440,8 @@ class DCubed:
                 iid_gen = torch.Generator(device=sk.device).manual_seed(stream_seed(self._seed, IID_STREAM))
                 z[len(z) - n_iid:] = self._noise(n_iid, iid_gen)
                 z = self._couple(z)
+            if cfg.screening():
+                z = self._screened(z)
             taus = [0] + evaluation_steps(sk.n_steps, cfg.eval_steps - 1, cfg.restart_step)
             taus = taus[:cfg.eval_steps]
             self._evaluate(z)
@@ -432,6 +469,13 @@ class DCubed:
                     centre = self._guided(centre)
                 z = self._couple(centre + spread * self._noise())
         return False
+
+    def _screened(self, z):
+        """The screen_keep candidates of z (clean latents) with the lowest costs on the screening simulator,
+        best first; each screening rollout is charged screen_cost."""
+        costs = self.screen_problem.evaluate(self.actions(z))
+        self._evaluations += len(z) * self.cfg.screen_cost
+        return z[torch.as_tensor(np.argsort(costs, kind="stable")[:self.cfg.screen_keep])]
 
     def _renoised_best(self, i):
         """B samples of q(z_i | z_best): the lowest-cost latents evaluated so far, re-noised to step i."""

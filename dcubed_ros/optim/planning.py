@@ -153,6 +153,8 @@ def optimiser_settings(method: str, profile: str) -> dict:
     out = dict(settings.get(method, {}))
     if method in GRADIENT_METHODS:
         out.setdefault("gradient_cost", float(settings.get("gradient_rollout_cost", 1.0)))
+    if out.get("screen"):
+        out.setdefault("screen_cost", float(settings["screen_rollout_cost"]))
     return out
 
 
@@ -349,20 +351,23 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
     # a gradient method's, whose differentiable simulator takes whole batches
     score_problem = Problem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch, base=base,
                             goal=goal) if differentiable else problem
-    grad_problem = None
+    grad_problem = screen_problem = None
     try:
         if req.method in DCUBED_VARIANTS:
             if cfg.guidance_scale > 0:
                 grad_problem = DifferentiableProblem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch,
                                                      base=base, goal=goal)
-            result = DCubed(skills, problem, None, cfg, grad_problem).run(progress, should_stop)
+            if cfg.screening():
+                screen_problem = Problem(req.task, req.goal_index, req.profile, n_envs=cfg.screen_samples,
+                                         arch=req.arch, base=base, goal=goal, screen=True)
+            result = DCubed(skills, problem, None, cfg, grad_problem, screen_problem).run(progress, should_stop)
         else:
             result = run_in_rounds(lambda c: opt_cls(problem, c, skills=skills), cfg, progress, should_stop)
         final = score_problem.rollout(result.actions[None])[0]
         d0 = score_problem.d0
         dT = float(score_problem.metric(final))
     finally:
-        for p in (problem, grad_problem, score_problem if score_problem is not problem else None):
+        for p in (problem, grad_problem, screen_problem, score_problem if score_problem is not problem else None):
             if p is not None:
                 p.close()
     names, positions = joint_trajectory(req.task, req.profile, result.actions, base)

@@ -4,6 +4,7 @@
     costs = prob.evaluate(actions)        # (B, T, A) -> in-loop costs (B,), from the initial state
     prob.evaluate(actions[:1])            # fewer candidates than n_envs: only those are simulated
     prob.improvement(final_particles)     # the paper's normalised improvement of final states
+    coarse = Problem("folding", 0, "quick", n_envs=36, screen=True)   # the same goal, the screening simulator
 
     dprob = DifferentiableProblem("folding", 0, "quick", n_envs=1)
     costs = dprob.costs(actions_tensor)   # torch (B,), differentiable in the actions (gradient baselines)
@@ -19,11 +20,13 @@ from .cost import ShapeCost, check_cloud, normalised_improvement
 
 class Problem:
     def __init__(self, task: str, goal_index: int = 0, profile: str = "quick", n_envs: int = 1,
-                 arch: str | None = None, goal: np.ndarray | None = None, base: str = "free"):
+                 arch: str | None = None, goal: np.ndarray | None = None, base: str = "free", screen: bool = False):
+        """`screen`: roll out on the profile's screening simulator (coarser grid, fewer particles: profiles.yaml
+        screen_sim), scored against the same goal cloud -- a cheap first look at many candidates."""
         self.spec = get_task(task, base)
-        self.task, self.goal_index, self.profile = task, goal_index, profile
+        self.task, self.goal_index, self.profile, self.screen = task, goal_index, profile, screen
         self.goal = check_cloud(goal if goal is not None else goal_store.load_goal(task, goal_index, profile))
-        self.sim = make_simulator(task, profile, n_envs=n_envs, arch=arch, base=base)
+        self.sim = make_simulator(task, profile, n_envs=n_envs, arch=arch, base=base, screen=screen)
         self.initial_state = self.sim.get_state()
         self.cost = ShapeCost(self.goal, self.sim.N, profile)
         self.horizon, self.action_dim, self.n_envs = self.spec.horizon, self.sim.action_dim, n_envs

@@ -287,17 +287,33 @@ def get_task(name: str, base: str = "free") -> TaskSpec:
                    demos=[])
 
 
-def build_scene(spec: TaskSpec, profile: str) -> Scene:
+def build_scene(spec: TaskSpec, profile: str, sim_overrides: dict | None = None) -> Scene:
+    """The task's scene in the profile's grid and particle count (sim_overrides: some of them changed, as the
+    screening simulator's are)."""
     from .. import config
 
-    cfg = config.profile(profile)["sim"]
+    cfg = config.deep_update(config.profile(profile)["sim"], sim_overrides or {})
     floor = cfg["bound"] / cfg["n_grid"]
     return spec.make_scene(floor, int(cfg["particles"]))
 
 
-def make_simulator(name: str, profile: str = "quick", n_envs: int = 1, arch: str | None = None, base: str = "free"):
-    """A simulator of task `name` in the given profile, with B = n_envs environments (base: get_task)."""
+def screening_settings(profile: str) -> dict:
+    """The profile's screening simulator (profiles.yaml `screen_sim`): the sim settings it changes."""
+    from .. import config
+
+    settings = config.profile(profile).get("screen_sim")
+    if not settings:
+        raise ValueError(f"profile {profile!r} has no screening simulator (profiles.yaml screen_sim)")
+    return dict(settings)
+
+
+def make_simulator(name: str, profile: str = "quick", n_envs: int = 1, arch: str | None = None, base: str = "free",
+                   screen: bool = False):
+    """A simulator of task `name` in the given profile, with B = n_envs environments (base: get_task); `screen`:
+    the profile's coarser screening simulator of it (screen_sim), a fraction of a rollout's compute."""
     from .simulator import Simulator
 
     spec = get_task(name, base)
-    return Simulator(build_scene(spec, profile), n_envs=n_envs, profile=profile, arch=arch)
+    overrides = screening_settings(profile) if screen else None
+    return Simulator(build_scene(spec, profile, overrides), n_envs=n_envs, profile=profile, arch=arch,
+                     sim_overrides=overrides)
