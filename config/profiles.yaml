@@ -32,9 +32,9 @@ quick:
     # batched forward = 5.7 at B = 1, 9.2 at B = 4; the lower one, rounded up, is charged.
     gradient_rollout_cost: 6.0
     # A rollout on the screening simulator (screen_sim below) is charged this many plain ones (dcubed screen).
-    # Measured by `bench/bench_screen.py` (2026-12-21, 2 cores, B = 21): screening / quick rollout time 0.19 (Bun)
-    # to 0.30 (Flip); the highest, rounded up, is charged.
-    screen_rollout_cost: 0.3
+    # Measured by `bench/bench_screen.py` (2026-12-21, one thread, B = 21): screening / quick wall time 0.21 to
+    # 0.27 over the six tasks, and up to 0.335 in runs beside other jobs; the highest, rounded up, is charged.
+    screen_rollout_cost: 0.35
     dcubed:
       samples: 8               # B candidates per evaluation
       eval_steps: 10           # K of the LDM's 200 reverse steps roll out and select: 10 x 8 + 8 means = 88 rollouts
@@ -43,6 +43,9 @@ quick:
       restart_step: 100        #   docs/eval/README.md); `start: noise` is the paper's (10 x 9 - 1 = 89 rollouts)
       fill_budget: true        # what K whole evaluations leave of a --budget goes to the first batch (30: 13 + 8 + 1
                                #   + 8 where it spent 25), so D-Cubed spends the rollouts the baselines spend
+      # screen: true -- the first batch screened on screen_sim, its 2 best rolled out (a deviation, measured at 30
+      #   on all 36 cells: +0.029 [-0.002, +0.061], IQM 0.284 -> 0.311; not yet at 90, so not yet on: a key here
+      #   would change the settings digest of every D-Cubed row; docs/eval/README.md, fourteenth part)
       coupled_hands: 0.5       # two-hand tasks: half of every batch drives both hands by one mirrored skill trajectory
                                #   (a deviation, measured at 30: Bun 0.015 -> 0.043, +0.027 [+0.005, +0.055]; Rope 0.203
                                #   -> 0.330, Dumpling 0.167 -> 0.137, both within their CIs; docs/eval/README.md, twelfth
@@ -119,8 +122,9 @@ quick:
     particles: 2000            # per 10k-particle object of the paper profile (tasks scale by this)
   # The screening simulator: the same scenes on a coarser grid with fewer particles (the same floor height, 2/32 =
   # 3/48, and particles per cell), a first look at many candidates for a fraction of a rollout (dcubed screen:
-  # true). Its costs rank LDM samples as the quick simulator's do (Spearman 0.9 on Folding and Bun) and it put
-  # the quick simulator's best of 16 first or second on every goal measured (bench/bench_screen.py).
+  # true). Its costs rank LDM samples as the quick simulator's do (Spearman 0.81-0.98 on Folding, Rope, Bun and
+  # Dumpling) and put the quick simulator's best of 16 first or second on 16 of the 18 goals (bench/bench_screen.py,
+  # docs/sim.md).
   screen_sim:
     n_grid: 32
     bound: 2
