@@ -508,3 +508,24 @@ def test_the_raw_action_ablation_plans_through_the_planner():
     plan = make_plan(PlanRequest("flip", 2, "dcubed_raw", "quick", seed=0, budget=3, arch="cpu", samples=2))
     # one evaluation of clean samples (K = 1), the first batch filled to the whole budget (fill_budget)
     assert plan.evaluations == 3 and plan.actions.shape == (150, 16) and np.isfinite(plan.final_distance)
+
+
+def test_a_plan_with_screening_builds_the_screening_simulator_and_is_charged_for_it(monkeypatch):
+    """With `screen: true` in the profile the planner screens the first batch on the screening simulator: the
+    plan is charged its screening rollouts at optim.screen_rollout_cost, and stays within its budget."""
+    from dcubed_ros import config
+    from dcubed_ros.optim.planning import PlanRequest, dcubed_config, make_plan
+
+    prof = config.profile("quick")
+    optim = {**prof["optim"], "dcubed": {**prof["optim"]["dcubed"], "screen": True}}
+    monkeypatch.setattr(config, "profile", lambda name: {**prof, "optim": optim})
+    req = PlanRequest("flip", 2, "dcubed", "quick", seed=0, budget=6, arch="cpu", samples=2)
+    cfg = dcubed_config(req)
+    cost = prof["optim"]["screen_rollout_cost"]
+    # K = 2 evaluations of B = 2 leave a first batch of 4: 2 rolled out for real, (4 - 2) / cost screened
+    assert cfg.screening() and cfg.screen_cost == cost and cfg.screen_samples == int(2 / cost)
+    plan = make_plan(req)
+    charged = cfg.screen_samples * cost + 2
+    assert plan.history[0]["evaluations"] == pytest.approx(charged)
+    assert plan.evaluations == pytest.approx(charged + 2) and charged + 2 <= 6
+    assert plan.actions.shape == (150, 16) and np.isfinite(plan.final_distance)  # Flip: fingers only

@@ -154,7 +154,7 @@ def make_node(overrides=None):
                 req, out, float(self.p["step_duration_s"]), bool(self.p["render_video"]), progress=progress,
                 should_stop=job.cancel.is_set, on_start=lambda pid: self.get_logger().info(f"planning in process {pid}"))
             job.plan, job.message = plan, (f"{'cancelled' if plan.cancelled else 'done'}: normalised improvement "
-                                           f"{plan.improvement:.3f} after {plan.evaluations} rollouts; files in {out}")
+                                           f"{plan.improvement:.3f} after {plan.evaluations:g} rollouts; files in {out}")
             job.trajectory = self._trajectory_msg(plan)
             if not plan.cancelled:
                 wrist = self._wrist_msg(plan, job.trajectory.header.stamp)

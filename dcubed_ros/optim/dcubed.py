@@ -210,7 +210,7 @@ class DCubedConfig:
     def first_charge(self) -> float:
         """Rollouts the first evaluation is charged: its candidates, and the screening rollouts before it."""
         if self.screening():
-            return self.screen_samples * self.screen_cost + self.screen_keep
+            return round(self.screen_samples * self.screen_cost, 9) + self.screen_keep  # 31 x 0.35 is 10.85
         return self.first_batch()
 
     def rollouts(self, total: int) -> int:
@@ -474,7 +474,7 @@ class DCubed:
         """The screen_keep candidates of z (clean latents) with the lowest costs on the screening simulator,
         best first; each screening rollout is charged screen_cost."""
         costs = self.screen_problem.evaluate(self.actions(z))
-        self._evaluations += len(z) * self.cfg.screen_cost
+        self._evaluations += round(len(z) * self.cfg.screen_cost, 9)
         return z[torch.as_tensor(np.argsort(costs, kind="stable")[:self.cfg.screen_keep])]
 
     def _renoised_best(self, i):
