@@ -214,11 +214,17 @@ class DCubedConfig:
         """Whether the first batch is screened: screen on, with more candidates to screen than B."""
         return self.screen and self.screen_samples > self.samples
 
+    def first_drawn(self) -> int:
+        """Clean LDM samples the first batch draws: the screened ones, or those the first evaluation rolls out."""
+        return self.screen_samples if self.screening() else self.first_batch()
+
+    def screen_charge(self) -> float:
+        """Rollouts the screening of a first batch is charged (0 without screening)."""
+        return round(self.screen_samples * self.screen_cost, 9) if self.screening() else 0  # 31 x 0.35: 10.85
+
     def first_charge(self) -> float:
         """Rollouts the first evaluation is charged: its candidates, and the screening rollouts before it."""
-        if self.screening():
-            return round(self.screen_samples * self.screen_cost, 9) + self.screen_keep  # 31 x 0.35 is 10.85
-        return self.first_batch()
+        return self.screen_charge() + self.first_batch()
 
     def rollouts(self, total: int) -> int:
         """Rollouts of a run of `total` evaluations: B each (the first first_batch()), one per mean rolled out
@@ -231,7 +237,7 @@ class DCubedConfig:
 
     def first_iid_count(self) -> int:
         """The first batch's iid prior latents: first_iid, at most the whole first batch."""
-        return min(self.first_iid, self.screen_samples if self.screening() else self.first_batch())
+        return min(self.first_iid, self.first_drawn())
 
     def steps_for_budget(self, budget: int) -> int:
         """The most evaluations whose rollouts fit the budget (at least 1)."""
@@ -434,8 +440,7 @@ class DCubed:
             # best one re-noised to restart_step, q(z_top | z_best), where the other K - 1 evaluations begin.
             # Samples beyond B come from a generator of their own: the first B are those a run of B alone
             # draws, and where none of the extra ones is best the run goes on as that run would.
-            drawn = cfg.screen_samples if cfg.screening() else cfg.first_batch()
-            z, extra = self._couple(self._noise()), drawn - cfg.samples
+            z, extra = self._couple(self._noise()), cfg.first_drawn() - cfg.samples
             extra_gen = None
             if extra > 0:
                 extra_gen = torch.Generator(device=sk.device).manual_seed(stream_seed(self._seed, EXTRA_STREAM))
@@ -481,7 +486,7 @@ class DCubed:
         """The screen_keep candidates of z (clean latents) with the lowest costs on the screening simulator,
         best first; each screening rollout is charged screen_cost."""
         costs = self.screen_problem.evaluate(self.actions(z))
-        self._evaluations += round(len(z) * self.cfg.screen_cost, 9)
+        self._evaluations += self.cfg.screen_charge()
         return z[torch.as_tensor(np.argsort(costs, kind="stable")[:self.cfg.screen_keep])]
 
     def _renoised_best(self, i):
