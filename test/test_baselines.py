@@ -127,6 +127,56 @@ def test_every_method_can_couple_the_two_hands_as_dcubed_does(method, cfg, coupl
         assert mirrored == coupled and np.abs(batch[coupled, :, 16]).max() > 0, (method, mirrored)
 
 
+class RecordingToy(ToyProblem):
+    """ToyProblem that rolls out up to n_envs candidates at once and keeps every batch and its costs."""
+
+    def __init__(self, target, n_envs, offset=0.0):
+        super().__init__(target, n_envs)
+        self.offset, self.seen, self.costs = offset, [], []
+
+    def evaluate(self, actions):
+        assert 1 <= len(actions) <= self.n_envs and np.abs(actions).max() <= 1.0
+        self.evaluations += len(actions)
+        self.seen.append(np.array(actions))
+        self.costs.append(self.cost(actions) + self.offset)
+        return self.costs[-1]
+
+
+@pytest.mark.parametrize("method", ["mppi", "skill_mppi", "diffusion_es"])
+def test_every_gradient_free_baseline_can_screen_its_first_batch_as_dcubed_does(method, skills, skill_target):
+    """screen: the first batch is drawn screened_count() large and rolled out on the screening problem, charged
+    screen_cost each; its screen_keep lowest are rolled out for real, best first, and the rest of the budget
+    goes in whole batches as before. The best so far is one the real problem scored."""
+    cfg_cls, cls, _ = BASELINES[method]
+    extra = {"init_steps": 2} if method == "diffusion_es" else {}
+    cfg = cfg_cls(samples=4, budget=12, screen=True, screen_keep=2, screen_cost=0.25, **extra)
+    assert cfg.screened_count() == 8  # (4 - 2) / 0.25: the screen costs what the kept pair leaves of a batch
+    screen, real = RecordingToy(skill_target, 8, offset=5.0), RecordingToy(skill_target, 4)
+    res = cls(real, cfg, skills=skills, screen_problem=screen).run()
+    assert [len(a) for a in screen.seen] == [8] and [len(a) for a in real.seen] == [2, 4, 4]
+    assert res.evaluations == pytest.approx(8 * 0.25 + 2 + 4 + 4) and res.history[0].evaluations == 4
+    np.testing.assert_allclose(real.seen[0], screen.seen[0][np.argsort(screen.costs[0])[:2]])
+    assert res.cost == min(c.min() for c in real.costs)  # never a screening cost (they are 5 higher here)
+    with pytest.raises(ValueError, match="screening 8 candidates needs a screening problem"):
+        cls(real, cfg, skills=skills)
+    with pytest.raises(ValueError, match="screen_keep must be 1 to samples = 4"):
+        cls(real, replace(cfg, screen_keep=5), skills=skills, screen_problem=screen)
+    assert replace(cfg, screen_cost=1.0).screened_count() == 0  # no more than a batch to screen: not screened
+
+
+def test_mppis_first_update_weighs_the_screened_candidates():
+    """MPPI's screened first iteration moves the nominal by the softmin of all screened candidates' screening
+    costs, as a first batch that large would: the second iteration's nominal is that weighted mean."""
+    from dcubed_ros.optim.baselines.base import softmin_weights
+
+    target = np.full((30, 2), 0.4)
+    cfg = MPPIConfig(samples=4, horizon=30, budget=8, screen=True, screen_keep=1, screen_cost=0.25)
+    screen, real = RecordingToy(target, cfg.screened_count()), RecordingToy(target, 4)
+    MPPI(real, cfg, screen_problem=screen).run()
+    moved = np.tensordot(softmin_weights(screen.costs[0], cfg.temperature), screen.seen[0], axes=1)
+    np.testing.assert_allclose(real.seen[1][0], moved)  # candidate 0 is the nominal
+
+
 def test_gradient_trajectory_optimisation_lowers_a_quadratic_and_spends_its_budget_exactly():
     target = np.random.default_rng(0).uniform(-0.6, 0.6, (150, 16))
     prob = ToyDifferentiableProblem(target, n_envs=1)
@@ -388,6 +438,24 @@ def test_holding_still_scores_the_dough_settling_by_itself(flip):
     dT = float(flip.metric(flip.rollout(np.zeros((2, 150, 16)))[0]))
     assert plan.final_distance == pytest.approx(dT, rel=1e-5)
     assert plan.improvement == pytest.approx(max(0.0, (flip.d0 - dT) / flip.d0), rel=1e-5)
+
+
+def test_a_baseline_plan_with_screening_builds_the_screening_simulator(monkeypatch):
+    """With `screen: true` in a baseline's profile settings the planner hands it a screening simulator, and
+    the plan is charged its screening rollouts at optim.screen_rollout_cost, within its budget."""
+    from dcubed_ros.optim.planning import PlanRequest, baseline_config, make_plan
+
+    prof = config.profile("quick")
+    optim = {**prof["optim"], "skill_mppi": {**prof["optim"]["skill_mppi"], "screen": True}}
+    monkeypatch.setattr(config, "profile", lambda name: {**prof, "optim": optim})
+    req = PlanRequest("flip", 2, "skill_mppi", "quick", seed=0, budget=8, arch="cpu", samples=4)
+    cfg, cost = baseline_config(req), prof["optim"]["screen_rollout_cost"]
+    assert cfg.screen_cost == cost and cfg.screened_count() == int(2 / cost)  # (4 - 2 kept) / cost
+    plan = make_plan(req)
+    charged = cfg.screened_count() * cost + 2
+    assert plan.history[0]["evaluations"] == pytest.approx(charged)
+    assert plan.evaluations == pytest.approx(charged + 4) and charged + 4 <= 8
+    assert plan.actions.shape == (150, 16) and np.isfinite(plan.final_distance)
 
 
 @pytest.mark.parametrize("method,budget", [("grad_opt", 1)])

@@ -362,7 +362,13 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
                                          arch=req.arch, base=base, goal=goal, screen=True)
             result = DCubed(skills, problem, None, cfg, grad_problem, screen_problem).run(progress, should_stop)
         else:
-            result = run_in_rounds(lambda c: opt_cls(problem, c, skills=skills), cfg, progress, should_stop)
+            kwargs = {}
+            if getattr(cfg, "screened_count", lambda: 0)():  # the baselines that screen as D-Cubed does
+                kwargs["screen_problem"] = screen_problem = Problem(
+                    req.task, req.goal_index, req.profile, n_envs=cfg.screened_count(), arch=req.arch, base=base,
+                    goal=goal, screen=True)
+            result = run_in_rounds(lambda c: opt_cls(problem, c, skills=skills, **kwargs), cfg, progress,
+                                   should_stop)
         final = score_problem.rollout(result.actions[None])[0]
         d0 = score_problem.d0
         dT = float(score_problem.metric(final))

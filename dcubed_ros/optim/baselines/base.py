@@ -12,7 +12,7 @@ at equal budgets every method gets the same simulator time, not the same count o
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from types import SimpleNamespace
 
 import numpy as np
@@ -52,6 +52,18 @@ class Budget:
         self.check(len(actions))
         actions = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
         return self.charge(actions, self.problem.evaluate(actions))
+
+    def screen(self, screen_problem, actions: np.ndarray, cost: float) -> np.ndarray:
+        """Roll out a batch on the screening simulator, charged `cost` plain rollouts each; return its costs.
+        The best so far is left alone: it is a trajectory the quick simulator scored."""
+        charge = round(len(actions) * cost, 9)
+        if self.evaluations + charge > self.budget + 1e-9:
+            raise BudgetExceeded(f"{self.evaluations:g} + {charge:g} screening rollouts exceed the budget of "
+                                 f"{self.budget}")
+        costs = np.asarray(screen_problem.evaluate(np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)),
+                           dtype=np.float64)
+        self.evaluations = round(self.evaluations + charge, 9)
+        return costs
 
     def check(self, n: int, gradient: bool = False):
         """Refuse n more rollouts (gradient ones if `gradient`) when they would overrun the budget (before any
@@ -101,6 +113,38 @@ class Budget:
         self.best_actions = None if best is None else np.asarray(best, dtype=np.float64)
         self.history = [StepRecord(**h) for h in state["history"]]
         self.start = time.perf_counter() - float(state["elapsed_s"])
+
+
+@dataclass
+class ScreenSettings:
+    """The fields a baseline's config takes to screen its first batch as D-Cubed's `screen` does (dcubed.py):
+    the first batch is drawn screened_count() large, rolled out on the profile's screening simulator
+    (Problem(screen=True)) at screen_cost plain rollouts each, and the method's first update reads those
+    costs, as it would read a first batch that large; the screen_keep lowest are rolled out for real, so the
+    best trajectory so far is always one the quick simulator scored. The screen is sized to cost what the
+    first batch would have: screen_keep + screened_count() x screen_cost <= samples."""
+
+    screen: bool = False
+    screen_keep: int = 2
+    screen_cost: float = 1.0  # plain rollouts a screening rollout is charged (optim.screen_rollout_cost)
+
+    def screened_count(self) -> int:
+        """Candidates the first batch screens (0 when it does not: screen off, or no more than `samples`)."""
+        if not self.screen:
+            return 0
+        if not (1 <= self.screen_keep <= self.samples and self.screen_cost > 0):
+            raise ValueError(f"{type(self).__name__}: screen_keep must be 1 to samples = {self.samples} and "
+                             f"screen_cost > 0 (got {self.screen_keep}, {self.screen_cost})")
+        n = int((self.samples - self.screen_keep) / self.screen_cost + 1e-9)
+        return n if n > self.samples else 0
+
+
+def check_screen_problem(cfg, screen_problem):
+    """A screening config needs a screening problem of its screened_count() candidates."""
+    n = cfg.screened_count()
+    if n and (screen_problem is None or screen_problem.n_envs < n):
+        raise ValueError(f"screening {n} candidates needs a screening problem of as many environments (got "
+                         f"{getattr(screen_problem, 'n_envs', None)})")
 
 
 def lane_budgets(problem, budget: int, seeds, gradient_cost: float = 1.0) -> list[Budget]:

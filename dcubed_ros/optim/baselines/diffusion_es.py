@@ -10,6 +10,10 @@ forward-then-reverse diffusion.
         roll out the mutated population                                         (P rollouts)
     return the best trajectory found over all generations
 
+With `screen` (base.ScreenSettings, D-Cubed's option given alike) the initial population is drawn
+screened_count() large and rolled out on the screening simulator; generation 1 selects its P members from all
+of them by those costs, and the screen_keep best are rolled out for real.
+
 Returning the best so far rather than the last population's best follows the D-Cubed paper's appendix. The
 truncation 10 -> 1 of 200 steps is the original's 5 -> 1 of 100. Deviation: the original diffuses raw
 action trajectories; no raw-action diffusion model is trained here, so this runs over the same skill LDM
@@ -24,11 +28,11 @@ import torch
 
 from ..dcubed import strided_schedule
 from ..latents import coupled_indices, latents_to_actions, mirrors_second_hand
-from .base import Budget, softmin_weights
+from .base import Budget, ScreenSettings, check_screen_problem, softmin_weights
 
 
 @dataclass
-class DiffusionESConfig:
+class DiffusionESConfig(ScreenSettings):
     samples: int = 8  # population P (one batched rollout per generation)
     init_steps: int = 20  # reverse steps of the initial full diffusion (strided)
     max_truncation: int = 10  # diffusion steps renoised/denoised in the first generation ...
@@ -42,7 +46,7 @@ class DiffusionESConfig:
 
 
 class DiffusionES:
-    def __init__(self, problem, cfg: DiffusionESConfig | None = None, skills=None):
+    def __init__(self, problem, cfg: DiffusionESConfig | None = None, skills=None, screen_problem=None):
         if skills is None:
             raise ValueError("Diffusion-ES needs the skills (LDM and VAE)")
         self.problem, self.cfg, self.skills = problem, cfg or DiffusionESConfig(), skills
@@ -50,19 +54,24 @@ class DiffusionES:
             raise ValueError(f"problem simulates {problem.n_envs} candidates, Diffusion-ES samples {self.cfg.samples}")
         if problem.horizon != skills.horizon:
             raise ValueError(f"task horizon {problem.horizon} != skill trajectory length {skills.horizon}")
+        check_screen_problem(self.cfg, screen_problem)
+        self.screen_problem = screen_problem
         self.n_hands, self.fixed_base = problem.spec.n_hands, problem.spec.fixed_base
         self.mirror = mirrors_second_hand(self.cfg.coupled_hands, self.n_hands, self.fixed_base)
 
     def _couple(self, z):
         """The coupled members' second hand takes the first hand's latents (z flat: (P * hands, 15, Z))."""
         if self.mirror:
-            zz = z.reshape(self.cfg.samples, self.n_hands, *z.shape[1:])
-            idx = coupled_indices(self.cfg.samples, self.cfg.coupled_hands)
+            zz = z.reshape(-1, self.n_hands, *z.shape[1:])
+            idx = coupled_indices(len(zz), self.cfg.coupled_hands)
             zz[idx, 1] = zz[idx, 0]
         return z
 
-    def _shape(self):
-        return (self.cfg.samples * self.n_hands, self.skills.n_latents, self.skills.latent_dim)
+    def _shape(self, members: int | None = None):
+        return ((members or self.cfg.samples) * self.n_hands, self.skills.n_latents, self.skills.latent_dim)
+
+    def _members(self, z):
+        return z.reshape(-1, self.n_hands, *z.shape[1:])
 
     def _denoise(self, z, steps, gen):
         """Ancestral reverse steps over (P * hands, 15, Z): `steps` is [(tau, (c_x0, c_xt, var)), ...]."""
@@ -75,9 +84,19 @@ class DiffusionES:
             z = self._couple(z)
         return z
 
+    def _actions(self, z):
+        return latents_to_actions(self.skills, self._members(z), self.fixed_base, self.mirror)
+
     def _evaluate(self, budget, z):
-        z = z.reshape(self.cfg.samples, self.n_hands, *z.shape[1:])
-        return budget.evaluate(latents_to_actions(self.skills, z, self.fixed_base, self.mirror))
+        return budget.evaluate(self._actions(z))
+
+    def _screened_start(self, budget, z):
+        """The screened initial population z (screened_count() members): its screening costs select
+        generation 1's parents; the screen_keep lowest are rolled out for real (their costs are recorded)."""
+        cfg = self.cfg
+        screened = budget.screen(self.screen_problem, self._actions(z), cfg.screen_cost)
+        keep = torch.as_tensor(np.argsort(screened, kind="stable")[:cfg.screen_keep])
+        return screened, self._evaluate(budget, self._members(z)[keep].reshape(-1, *z.shape[1:]))
 
     @torch.no_grad()
     def run(self, progress=None, should_stop=None):
@@ -87,18 +106,23 @@ class DiffusionES:
         budget = Budget(self.problem, cfg.budget)
         generations = budget.batches_left - 1
         taus, coefs = strided_schedule(ldm.alphas_cumprod, cfg.init_steps)
-        z = self._denoise(self._couple(torch.randn(self._shape(), generator=gen, device=self.skills.device)),
+        first = cfg.screened_count() or cfg.samples
+        z = self._denoise(self._couple(torch.randn(self._shape(first), generator=gen, device=self.skills.device)),
                           list(zip(taus, coefs)), gen)
-        costs = self._evaluate(budget, z)
+        if first == cfg.samples:
+            costs = real = self._evaluate(budget, z)
+        else:
+            costs, real = self._screened_start(budget, z)
+            generations = budget.batches_left  # what the screen left (it costs less than a whole batch)
         total = generations + 1
-        if budget.record(1, total, float(np.mean(costs)), costs.min(), progress, should_stop, diffusion_step=taus[0]):
+        if budget.record(1, total, float(np.mean(real)), real.min(), progress, should_stop, diffusion_step=taus[0]):
             return budget.result(cancelled=total > 1)
         full = strided_schedule(ldm.alphas_cumprod, ldm.n_steps)  # every trained step, descending
         truncations = np.linspace(cfg.max_truncation, cfg.min_truncation, max(generations, 1)).astype(int)
         for g in range(generations):
             n = int(np.clip(truncations[g], 1, ldm.n_steps))
-            idx = rng.choice(cfg.samples, cfg.samples, p=softmin_weights(costs, cfg.temperature))
-            z = z.reshape(cfg.samples, self.n_hands, *z.shape[1:])[torch.as_tensor(idx)].reshape(self._shape())
+            idx = rng.choice(len(costs), cfg.samples, p=softmin_weights(costs, cfg.temperature))
+            z = self._members(z)[torch.as_tensor(idx)].reshape(self._shape())
             noise = torch.randn(z.shape, generator=gen, device=z.device)
             z = self._couple(ldm.q_sample(z, n - 1, noise))
             # the last n steps of the full schedule: n-1 .. 0, each the one-step posterior

@@ -11,7 +11,9 @@ steps after it their nominal value. Each iteration:
     U[window] += sum_j w_j eps_j
 
 With `coupled_hands` (two-hand tasks) that share of the perturbed candidates drive the second hand as the
-mirror image of the first (D-Cubed's option of the same name, given to every method alike).
+mirror image of the first (D-Cubed's option of the same name, given to every method alike). With `screen`
+(base.ScreenSettings, D-Cubed's option given alike) the first iteration draws screened_count() candidates,
+its update weighs their screening costs, and its screen_keep best are rolled out for real.
 The result is the lowest-cost sequence ever rolled out (its cost is known exactly). No control-cost term
 (lambda u^T Sigma^-1 eps) is added: the task cost is the only objective, as for every method here.
 `SkillMPPI` runs the same update over skill latents.
@@ -23,11 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..latents import MIRROR_X, coupled_indices, mirrors_second_hand
-from .base import Budget, softmin_weights
+from .base import Budget, ScreenSettings, check_screen_problem, softmin_weights
 
 
 @dataclass
-class MPPIConfig:
+class MPPIConfig(ScreenSettings):
     samples: int = 30  # candidates per iteration (one batched rollout)
     horizon: int = 15  # window length in env steps
     noise_sigma: float = 0.5  # std of the action perturbations (actions are in [-1, 1])
@@ -41,14 +43,18 @@ class MPPIConfig:
 class MPPI:
     bound = 1.0  # parameters are clipped to [-bound, bound]
 
-    def __init__(self, problem, cfg: MPPIConfig | None = None, skills=None):
+    def __init__(self, problem, cfg: MPPIConfig | None = None, skills=None, screen_problem=None):
         self.problem, self.cfg, self.skills = problem, cfg or MPPIConfig(), skills
         if problem.n_envs != self.cfg.samples:
             raise ValueError(f"problem simulates {problem.n_envs} candidates, MPPI samples {self.cfg.samples}")
+        check_screen_problem(self.cfg, screen_problem)
+        self.screen_problem = screen_problem
         spec = problem.spec
         self.mirror = mirrors_second_hand(self.cfg.coupled_hands, spec.n_hands, spec.fixed_base)
-        # the perturbed candidates (1..samples-1; 0 is the nominal) that couple the hands
-        self.coupled = [b + 1 for b in coupled_indices(self.cfg.samples - 1, self.cfg.coupled_hands)]
+
+    def coupled(self, n: int) -> list[int]:
+        """Which of a batch of n candidates couple the hands: that share of the perturbed ones (0 is the nominal)."""
+        return [b + 1 for b in coupled_indices(n - 1, self.cfg.coupled_hands)]
 
     # the parameter sequence (L, ...) that MPPI perturbs, and how it becomes actions (B, T, A)
     def nominal(self) -> np.ndarray:
@@ -61,7 +67,8 @@ class MPPI:
         """The coupled candidates' second hand does the mirror image of the first's (raw actions)."""
         if self.mirror:
             A = cand.shape[-1] // 2
-            cand[self.coupled, :, A:] = cand[self.coupled, :, :A] * MIRROR_X.numpy()
+            idx = self.coupled(len(cand))
+            cand[idx, :, A:] = cand[idx, :, :A] * MIRROR_X.numpy()
         return cand
 
     def windows(self, iterations: int, length: int) -> list[int]:
@@ -79,12 +86,19 @@ class MPPI:
         starts = self.windows(budget.batches_left, len(U))
         cancelled = False
         for k, s in enumerate(starts, start=1):
-            eps = np.zeros((cfg.samples, len(U)) + U.shape[1:])
-            eps[1:, s:s + h] = rng.normal(0.0, cfg.noise_sigma, (cfg.samples - 1, h) + U.shape[1:])
+            n = cfg.screened_count() if k == 1 and cfg.screened_count() else cfg.samples
+            eps = np.zeros((n, len(U)) + U.shape[1:])
+            eps[1:, s:s + h] = rng.normal(0.0, cfg.noise_sigma, (n - 1, h) + U.shape[1:])
             cand = self.couple(np.clip(U[None] + eps, -self.bound, self.bound))
             eps = cand - U[None]
-            costs = budget.evaluate(self.decode(cand))
-            U = U + np.tensordot(softmin_weights(costs, cfg.temperature), eps, axes=1)
+            if n == cfg.samples:
+                costs = budget.evaluate(self.decode(cand))
+            else:  # the screened first iteration: the update reads the screening costs, the best go on for real
+                screened = budget.screen(self.screen_problem, self.decode(cand), cfg.screen_cost)
+                keep = np.argsort(screened, kind="stable")[:cfg.screen_keep]
+                costs = budget.evaluate(self.decode(cand[keep]))
+            U = U + np.tensordot(softmin_weights(costs if n == cfg.samples else screened, cfg.temperature), eps,
+                                 axes=1)
             if budget.record(k, len(starts), costs[0], costs.min(), progress, should_stop, diffusion_step=s):
                 cancelled = k < len(starts)
                 break

@@ -14,11 +14,12 @@ import numpy as np
 import torch
 
 from ..latents import latents_to_actions
+from .base import ScreenSettings
 from .mppi import MPPI
 
 
 @dataclass
-class SkillMPPIConfig:
+class SkillMPPIConfig(ScreenSettings):
     samples: int = 30
     horizon: int = 15  # skills (15 x 10 = 150 env steps)
     noise_sigma: float = 1.0  # in normalised latent units
@@ -31,10 +32,10 @@ class SkillMPPIConfig:
 
 
 class SkillMPPI(MPPI):
-    def __init__(self, problem, cfg: SkillMPPIConfig | None = None, skills=None):
+    def __init__(self, problem, cfg: SkillMPPIConfig | None = None, skills=None, screen_problem=None):
         if skills is None:
             raise ValueError("skill-based MPPI needs the skills (VAE) to decode latents")
-        super().__init__(problem, cfg or SkillMPPIConfig(), skills)
+        super().__init__(problem, cfg or SkillMPPIConfig(), skills, screen_problem)
         self.bound = self.cfg.latent_clip
         self.n_hands, self.fixed_base = problem.spec.n_hands, problem.spec.fixed_base
         if problem.horizon != skills.horizon:
@@ -50,5 +51,6 @@ class SkillMPPI(MPPI):
     def couple(self, cand: np.ndarray) -> np.ndarray:
         """The coupled candidates' second hand follows the first hand's skill latents (decoded mirrored)."""
         if self.mirror:
-            cand[self.coupled, :, 1] = cand[self.coupled, :, 0]
+            idx = self.coupled(len(cand))
+            cand[idx, :, 1] = cand[idx, :, 0]
         return cand
