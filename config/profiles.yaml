@@ -43,10 +43,10 @@ quick:
       restart_step: 100        #   docs/eval/README.md); `start: noise` is the paper's (10 x 9 - 1 = 89 rollouts)
       fill_budget: true        # what K whole evaluations leave of a --budget goes to the first batch (30: 13 + 8 + 1
                                #   + 8 where it spent 25), so D-Cubed spends the rollouts the baselines spend
-      # screen: true -- the first batch screened on screen_sim, its 2 best rolled out (a deviation, measured at 30
-      #   on all 36 cells: +0.029 [-0.002, +0.061], IQM 0.284 -> 0.311; at 90 on seed 0's 18: +0.081 [+0.013,
-      #   +0.150], Bun 0.153 -> 0.452). Not on until seed 1 at 90 is run: a key here changes the settings digest
-      #   of every D-Cubed row (docs/eval/README.md, fourteenth part)
+      screen: true             # the first batch screened on screen_sim, its 2 best rolled out (a deviation, measured
+                               #   on all 36 cells: at 30 +0.029 [-0.002, +0.061] a run, IQM 0.284 -> 0.311; at 90
+                               #   +0.035 [-0.012, +0.082], IQM 0.399 -> 0.442, Bun 0.214 -> 0.334; docs/eval/README.md,
+                               #   fourteenth and fifteenth parts). Baselines: the same `screen` option, off
       coupled_hands: 0.5       # two-hand tasks: half of every batch drives both hands by one mirrored skill trajectory
                                #   (a deviation, measured at 30: Bun 0.015 -> 0.043, +0.027 [+0.005, +0.055]; Rope 0.203
                                #   -> 0.330, Dumpling 0.167 -> 0.137, both within their CIs; docs/eval/README.md, twelfth

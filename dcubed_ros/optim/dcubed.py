@@ -37,12 +37,12 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   latents, the VAE's prior (skill-MPPI's samples), instead of the LDM's: motions the LDM prior rarely makes
   (Bun's squeezes) get a chance in the first evaluation (measured: off, docs/eval/README.md).
 
-* `screen` (with start: samples; off in the profile until every cell is measured at 90, docs/eval/README.md,
-  fourteenth part) -- the first batch's clean samples are rolled out on the profile's screening simulator (a coarser
-  grid, fewer particles: Problem(screen=True)), charged screen_cost each, and only the screen_keep best of them
-  are rolled out for real, as the first evaluation. At 30 rollouts the 13 real ones become 2 real and 31
-  screened: the rare sample that squeezes a stiff dough is drawn more often, and a first look ranks samples
-  well enough for that (bench/bench_screen.py).
+* `screen` (with start: samples; on in the quick profile, measured on all 36 cells at 30 and at 90:
+  docs/eval/README.md, fourteenth and fifteenth parts) -- the first batch's clean samples are rolled out on the
+  profile's screening simulator (a coarser grid, fewer particles: Problem(screen=True)), charged screen_cost
+  each, and only the screen_keep best of them are rolled out for real, as the first evaluation. At 30 rollouts
+  the 13 real ones become 2 real and 31 screened: the rare sample that squeezes a stiff dough is drawn more
+  often, and a first look ranks samples well enough for that (bench/bench_screen.py).
 
 * `score: x0` (off by default; measured in docs/eval/README.md) -- an evaluation at a step i > 0 rolls out
   each candidate's clean prediction x0(z_i) (and the mean's) instead of the noisy latents themselves: the
