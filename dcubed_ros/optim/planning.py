@@ -12,6 +12,7 @@ and the driver leaves out.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import time
@@ -136,11 +137,14 @@ def check_request(req: PlanRequest) -> PlanRequest:
 
 
 def rollout_budget(req: PlanRequest) -> int:
-    """The simulator rollouts `req` may spend: its budget, or its method's default in its profile."""
+    """The simulator rollouts `req` may spend: its budget, or its method's default in its profile (D-Cubed's
+    default_budget; without one, what its evaluations take, rounded up: a screened first batch is charged a
+    fraction of a rollout short of a whole one)."""
     if req.budget:
         return int(req.budget)
     if req.method in DCUBED_VARIANTS:
-        return dcubed_config(req).budget()
+        cfg = dcubed_config(req)
+        return int(cfg.default_budget) if cfg.default_budget else math.ceil(cfg.budget() - 1e-9)
     return int(baseline_config(req).budget)
 
 

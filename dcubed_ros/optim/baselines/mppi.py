@@ -99,6 +99,7 @@ class MPPI:
                 costs = budget.evaluate(self.decode(cand[keep]))
             U = U + np.tensordot(softmin_weights(costs if n == cfg.samples else screened, cfg.temperature), eps,
                                  axes=1)
+            # costs[0]: the nominal's cost (screened: the best screened one's, the nominal is not rolled out for real)
             if budget.record(k, len(starts), costs[0], costs.min(), progress, should_stop, diffusion_step=s):
                 cancelled = k < len(starts)
                 break
