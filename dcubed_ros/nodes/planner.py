@@ -142,7 +142,8 @@ def make_node(overrides=None):
                 msg.header.stamp = self.get_clock().now().to_msg()
                 msg.task, msg.method = req.task, req.method
                 msg.step, msg.total_steps = int(rec.step), int(rec.total_steps)
-                msg.evaluations, msg.best_cost, msg.current_cost = int(rec.evaluations), rec.best_cost, rec.current_cost
+                # rollouts charged, to the nearest whole one (a screening rollout is charged a fraction)
+                msg.evaluations, msg.best_cost, msg.current_cost = round(rec.evaluations), rec.best_cost, rec.current_cost
                 msg.normalised_improvement = float(rec.improvement)  # in-loop estimate; the result has the metric
                 msg.elapsed_s = time.perf_counter() - t0
                 self.progress_pub.publish(msg)
