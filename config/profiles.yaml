@@ -46,7 +46,7 @@ quick:
       screen: true             # the first batch screened on screen_sim, its 2 best rolled out (a deviation, measured
                                #   on all 36 cells: at 30 +0.029 [-0.002, +0.061] a run, IQM 0.284 -> 0.311; at 90
                                #   +0.035 [-0.012, +0.082], IQM 0.399 -> 0.442, Bun 0.214 -> 0.334; docs/eval/README.md,
-                               #   fourteenth and fifteenth parts). Baselines: the same `screen` option, off
+                               #   fourteenth and fifteenth parts). The gradient-free baselines have the option too
       coupled_hands: 0.5       # two-hand tasks: half of every batch drives both hands by one mirrored skill trajectory
                                #   (a deviation, measured at 30: Bun 0.015 -> 0.043, +0.027 [+0.005, +0.055]; Rope 0.203
                                #   -> 0.330, Dumpling 0.167 -> 0.137, both within their CIs; docs/eval/README.md, twelfth
@@ -71,6 +71,9 @@ quick:
       noise_sigma: 1.0         # normalised latent units
       temperature: 0.1
       budget: 90
+                               # screen: true (D-Cubed's screened first batch, baselines/base.py) measured at 30 on
+                               #   Wrap and Dumpling: +0.027 [-0.021, +0.075]; off until all six tasks are measured
+                               #   (docs/eval/README.md, fifteenth part)
     diffusion_es:
       samples: 10              # population; 1 initial + 8 generations
       init_steps: 20
@@ -82,6 +85,8 @@ quick:
                                #   0.162 -> 0.180; docs/eval/README.md)
                                # run_budget: 30 (rounds, baselines/rounds.py) measured at 90: +0.024 [-0.037, +0.105]
                                #   over 34 cells, all of it Flip's; not adopted (docs/eval/README.md, tenth part)
+                               # screen: true (D-Cubed's screened first batch) measured at 30 on all 36 cells:
+                               #   -0.047 [-0.115, +0.011]; not adopted (docs/eval/README.md, fifteenth part)
     dcubed_raw:                # ablation: the same sampler over a diffusion model of raw actions (no skills)
       samples: 8
       eval_steps: 10
