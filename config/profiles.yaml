@@ -72,7 +72,7 @@ quick:
       temperature: 0.1
       budget: 90
                                # screen: true (D-Cubed's screened first batch, baselines/base.py) measured at 30 on
-                               #   Wrap and Dumpling: +0.027 [-0.021, +0.075]; off until all six tasks are measured
+                               #   Folding, Dumpling, Wrap, Flip: +0.017 [-0.007, +0.042]; off until all six are
                                #   (docs/eval/README.md, fifteenth part)
     diffusion_es:
       samples: 10              # population; 1 initial + 8 generations
