@@ -53,9 +53,10 @@ class Budget:
         actions = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
         return self.charge(actions, self.problem.evaluate(actions))
 
-    def screen(self, screen_problem, actions: np.ndarray, cost: float) -> np.ndarray:
-        """Roll out a batch on the screening simulator, charged `cost` plain rollouts each; return its costs.
-        The best so far is left alone: it is a trajectory the quick simulator scored."""
+    def screen(self, screen_problem, actions: np.ndarray, cost: float, keep: int) -> tuple[np.ndarray, np.ndarray]:
+        """Roll out a batch on the screening simulator, charged `cost` plain rollouts each; return its costs and
+        the indices of the `keep` lowest, lowest first (for the caller to roll out for real). The best so far is
+        left alone: it is a trajectory the quick simulator scored."""
         charge = round(len(actions) * cost, 9)
         if self.evaluations + charge > self.budget + 1e-9:
             raise BudgetExceeded(f"{self.evaluations:g} + {charge:g} screening rollouts exceed the budget of "
@@ -63,7 +64,7 @@ class Budget:
         costs = np.asarray(screen_problem.evaluate(np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)),
                            dtype=np.float64)
         self.evaluations = round(self.evaluations + charge, 9)
-        return costs
+        return costs, np.argsort(costs, kind="stable")[:keep]
 
     def check(self, n: int, gradient: bool = False):
         """Refuse n more rollouts (gradient ones if `gradient`) when they would overrun the budget (before any

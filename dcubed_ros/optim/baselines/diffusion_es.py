@@ -62,7 +62,7 @@ class DiffusionES:
     def _couple(self, z):
         """The coupled members' second hand takes the first hand's latents (z flat: (P * hands, 15, Z))."""
         if self.mirror:
-            zz = z.reshape(-1, self.n_hands, *z.shape[1:])
+            zz = self._members(z)
             idx = coupled_indices(len(zz), self.cfg.coupled_hands)
             zz[idx, 1] = zz[idx, 0]
         return z
@@ -94,9 +94,8 @@ class DiffusionES:
         """The screened initial population z (screened_count() members): its screening costs select
         generation 1's parents; the screen_keep lowest are rolled out for real (their costs are recorded)."""
         cfg = self.cfg
-        screened = budget.screen(self.screen_problem, self._actions(z), cfg.screen_cost)
-        keep = torch.as_tensor(np.argsort(screened, kind="stable")[:cfg.screen_keep])
-        return screened, self._evaluate(budget, self._members(z)[keep].reshape(-1, *z.shape[1:]))
+        screened, keep = budget.screen(self.screen_problem, self._actions(z), cfg.screen_cost, cfg.screen_keep)
+        return screened, self._evaluate(budget, self._members(z)[torch.as_tensor(keep)].reshape(-1, *z.shape[1:]))
 
     @torch.no_grad()
     def run(self, progress=None, should_stop=None):

@@ -86,19 +86,17 @@ class MPPI:
         starts = self.windows(budget.batches_left, len(U))
         cancelled = False
         for k, s in enumerate(starts, start=1):
-            n = cfg.screened_count() if k == 1 and cfg.screened_count() else cfg.samples
+            n = (cfg.screened_count() if k == 1 else 0) or cfg.samples
             eps = np.zeros((n, len(U)) + U.shape[1:])
             eps[1:, s:s + h] = rng.normal(0.0, cfg.noise_sigma, (n - 1, h) + U.shape[1:])
             cand = self.couple(np.clip(U[None] + eps, -self.bound, self.bound))
             eps = cand - U[None]
             if n == cfg.samples:
-                costs = budget.evaluate(self.decode(cand))
-            else:  # the screened first iteration: the update reads the screening costs, the best go on for real
-                screened = budget.screen(self.screen_problem, self.decode(cand), cfg.screen_cost)
-                keep = np.argsort(screened, kind="stable")[:cfg.screen_keep]
+                costs = weighed = budget.evaluate(self.decode(cand))
+            else:  # the screened first iteration: the update weighs the screening costs, the best go on for real
+                weighed, keep = budget.screen(self.screen_problem, self.decode(cand), cfg.screen_cost, cfg.screen_keep)
                 costs = budget.evaluate(self.decode(cand[keep]))
-            U = U + np.tensordot(softmin_weights(costs if n == cfg.samples else screened, cfg.temperature), eps,
-                                 axes=1)
+            U = U + np.tensordot(softmin_weights(weighed, cfg.temperature), eps, axes=1)
             # costs[0]: the nominal's cost (screened: the best screened one's, the nominal is not rolled out for real)
             if budget.record(k, len(starts), costs[0], costs.min(), progress, should_stop, diffusion_step=s):
                 cancelled = k < len(starts)
