@@ -15,7 +15,8 @@ P% of the budget, K fewer evaluations) and `-cpP` (two-hand tasks: P% of every b
 mirrored skill trajectory, DCubedConfig.coupled_hands) and `-rN` (the budget split into N rounds,
 DCubedConfig.restarts) and `-refine` (with -rN: the rounds after the first refine the best so far, no first
 batch of their own, DCubedConfig.fresh_rounds false) and `-scr` (with -fill: the first batch screened on
-the profile's screening simulator, DCubedConfig.screen; `-scrN` keeps its N best, default 2), e.g.
+the profile's screening simulator, DCubedConfig.screen; `-scrN` keeps its N best, default 2) and `-every`
+(with -scr: every later evaluation screened too, DCubedConfig.screen_every), e.g.
 samples100-b7-fill-x0. Each prints one JSON
 line per run (and appends it to --out).
 """
@@ -63,6 +64,8 @@ def variant(name: str, samples: int) -> dict:
             out["screen"] = True
             if extra[3:]:
                 out["screen_keep"] = int(extra[3:])
+        elif extra == "every":
+            out["screen_every"] = True
         elif extra == "refine":
             out["fresh_rounds"] = False
         elif extra.startswith("r") and extra[1:].isdigit():
@@ -70,7 +73,7 @@ def variant(name: str, samples: int) -> dict:
         elif extra.startswith("b") and extra[1:].isdigit():
             out["samples"] = int(extra[1:])
         else:
-            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, cpP, rN, refine or scrN)")
+            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, cpP, rN, refine, scrN or every)")
     return out
 
 
@@ -96,7 +99,7 @@ def main():
     for cell in args.cells.split(","):
         task, goal = cell.split(":")
         prob = Problem(task, int(goal), "quick", n_envs=n_envs, arch="cpu")  # smaller batches step fewer envs
-        n_screen = max(c.screen_samples if c.screening() else 0 for c in configs.values())
+        n_screen = max(c.screen_envs() for c in configs.values())
         screen = Problem(task, int(goal), "quick", n_envs=n_screen, arch="cpu", screen=True) if n_screen else None
         for seed in [int(s) for s in args.seeds.split(",")]:
             for name, cfg in configs.items():

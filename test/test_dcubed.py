@@ -269,6 +269,32 @@ def test_the_first_batch_can_be_screened_on_a_cheaper_simulator():
     assert not small.screening() and small.first_batch() == small.first_samples
 
 
+def test_every_evaluation_can_be_screened_for_the_rollouts_b_real_ones_cost():
+    """screen_every: each evaluation after the first draws as many candidates as its B real rollouts pay for
+    when screen_keep stay real, screens them all, and rolls out only the screen_keep best of them for real (the
+    pending mean beside them); what is returned is a real rollout, and the budget is the same and spent."""
+    skills = load_skills("quick")
+    cfg = DCubedConfig(samples=3, seed=4, start="samples", fill_budget=True, screen=True, screen_keep=2,
+                       screen_cost=0.25, screen_every=True).fit_budget(12)
+    # B = 3 real rollouts pay for 2 real ones and (3 - 2) / 0.25 = 4 screened: 4 candidates, charged 3
+    assert (cfg.eval_steps, cfg.screen_samples, cfg.later_batch(), cfg.later_charge(), cfg.budget()) == (3, 12, 4, 3, 12)
+    screen, toy = CountingToy(12), CountingToy(4)
+    res = DCubed(skills, toy, None, cfg, screen_problem=screen).run()
+    assert [len(a) for a in screen.seen] == [12, 4, 4] and [len(a) for a in toy.seen] == [2, 2, 3]
+    for k in (1, 2):  # the later evaluations roll out their screen's two best, best first (then the mean)
+        best = np.argsort(screen.cost(screen.seen[k]), kind="stable")[:2]
+        np.testing.assert_allclose(toy.seen[k][:2], screen.seen[k][best], atol=1e-6)
+    assert res.evaluations == pytest.approx(12.0)
+    assert res.cost == pytest.approx(toy.costs().min())  # the best real rollout, never a screened one
+    with pytest.raises(ValueError, match="screening 12 candidates"):
+        DCubed(skills, toy, None, cfg, screen_problem=CountingToy(4))
+    with pytest.raises(ValueError, match="screen_every screens the later evaluations"):
+        DCubedConfig(samples=3, start="samples", screen_every=True)
+    # where B real rollouts pay for no more candidates than B, the later evaluations stay unscreened
+    dear = DCubedConfig(samples=3, start="samples", screen=True, screen_cost=0.5, screen_every=True)
+    assert not dear.screens_later() and dear.later_batch() == 3 and dear.later_charge() == 3
+
+
 def test_the_screening_simulator_is_coarser_and_scores_the_start_as_the_quick_one_does():
     """Problem(screen=True): the profile's screen_sim (coarser grid, fewer particles) with the same goal; the
     start's in-loop distance to the goal is the quick simulator's to within a tenth."""

@@ -44,6 +44,13 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   the 13 real ones become 2 real and 31 screened: the rare sample that squeezes a stiff dough is drawn more
   often, and a first look ranks samples well enough for that (bench/bench_screen.py).
 
+* `screen_every` (with screen; off by default, measured in docs/eval/README.md) -- every later evaluation is
+  screened as the first batch is: it draws as many candidates as its B real rollouts pay for when screen_keep
+  of them stay real (B = 8, screen_keep 2, 0.35 a screening rollout: 17 candidates, charged 7.95), rolls them
+  all out on the screening simulator and the screen_keep best of them for real; the real costs select. So
+  each selection is the best of 17 first looks, not of 8 exact ones, and what is kept as the best evaluated
+  is still a real rollout.
+
 * `score: x0` (off by default; measured in docs/eval/README.md) -- an evaluation at a step i > 0 rolls out
   each candidate's clean prediction x0(z_i) (and the mean's) instead of the noisy latents themselves: the
   selection then compares the trajectories the samples are heading for, and every rollout is a plan that
@@ -157,6 +164,9 @@ class DCubedConfig:
     screen_samples: int = 0
     screen_keep: int = 2
     screen_cost: float = 1.0  # plain rollouts a screening rollout is charged (optim.screen_rollout_cost)
+    # with screen -- every later evaluation is screened too (module doc): as many candidates as B real rollouts
+    # pay for (screen_keep real and the rest screened), the screen_keep best of them rolled out for real
+    screen_every: bool = False
 
     def __post_init__(self):
         if self.schedule not in SCHEDULES:
@@ -193,6 +203,8 @@ class DCubedConfig:
         if self.screen and not (1 <= self.screen_keep <= self.samples and self.screen_cost > 0):
             raise ValueError(f"dcubed: screen_keep must be 1 to B = {self.samples} and screen_cost > 0 (got "
                              f"{self.screen_keep}, {self.screen_cost})")
+        if self.screen_every and not self.screen:
+            raise ValueError("dcubed: screen_every screens the later evaluations as the first batch is (screen)")
         if self.restarts < 1 or self.run_budget < 0:
             raise ValueError(f"dcubed: restarts must be >= 1 and run_budget >= 0 (got {self.restarts}, "
                              f"{self.run_budget})")
@@ -222,6 +234,29 @@ class DCubedConfig:
         """Rollouts the screening of a first batch is charged (0 without screening)."""
         return round(self.screen_samples * self.screen_cost, 9) if self.screening() else 0  # 31 x 0.35: 10.85
 
+    def later_batch(self) -> int:
+        """Candidates of each evaluation after the first: B, or with screen_every as many as B real rollouts pay
+        for when screen_keep of them are rolled out for real and all are screened (8 -> 17 at 0.35 a rollout)."""
+        if self.screen_every and self.screen:
+            screened = int((self.samples - self.screen_keep) / self.screen_cost + 1e-9)
+            return max(self.samples, screened)
+        return self.samples
+
+    def screens_later(self) -> bool:
+        """Whether the evaluations after the first are screened (screen_every, with more candidates than B)."""
+        return self.later_batch() > self.samples
+
+    def later_charge(self) -> float:
+        """Rollouts an evaluation after the first is charged for its candidates (its mean aside): B, or with
+        screen_every its screening rollouts and its screen_keep real ones (17 x 0.35 + 2 = 7.95)."""
+        if self.screens_later():
+            return round(self.later_batch() * self.screen_cost + self.screen_keep, 9)
+        return self.samples
+
+    def screen_envs(self) -> int:
+        """Candidates the screening simulator takes at once: the first batch's, or a later evaluation's."""
+        return max(self.screen_samples if self.screening() else 0, self.later_batch() if self.screens_later() else 0)
+
     def first_charge(self) -> float:
         """Rollouts the first evaluation is charged: its candidates, and the screening rollouts before it."""
         return self.screen_charge() + self.first_batch()
@@ -233,7 +268,8 @@ class DCubedConfig:
         at_zero = 0 if self.schedule == "strided" else min(total, 1 + (self.start == "samples"))
         guided = sum(self.guided(k, total) for k in range(1, total + 1))
         first_extra = self.first_charge() - self.samples if total else 0
-        return total * (self.samples + 1) - at_zero + guided * self.gradient_cost + first_extra
+        later_extra = (self.later_charge() - self.samples) * max(0, total - 1)
+        return round(total * (self.samples + 1) - at_zero + guided * self.gradient_cost + first_extra + later_extra, 9)
 
     def first_iid_count(self) -> int:
         """The first batch's iid prior latents: first_iid, at most the whole first batch."""
@@ -360,8 +396,9 @@ class DCubed:
         self.screen_problem = screen_problem
         if self.cfg.guidance_scale > 0 and grad_problem is None:
             raise ValueError("gradient guidance (guidance_scale > 0) needs a differentiable problem")
-        if self.cfg.screening() and (screen_problem is None or screen_problem.n_envs < self.cfg.screen_samples):
-            raise ValueError(f"screening {self.cfg.screen_samples} candidates needs a screening problem of as many "
+        screened = self.cfg.screen_envs()
+        if screened and (screen_problem is None or screen_problem.n_envs < screened):
+            raise ValueError(f"screening {screened} candidates needs a screening problem of as many "
                              f"environments (got {getattr(screen_problem, 'n_envs', None)})")
         if problem.n_envs < self.cfg.first_batch():
             raise ValueError(f"problem simulates {problem.n_envs} candidates, D-Cubed samples {self.cfg.first_batch()}")
@@ -453,7 +490,7 @@ class DCubed:
                 z[len(z) - n_iid:] = self._noise(n_iid, iid_gen)
                 z = self._couple(z)
             if cfg.screening():
-                z = self._screened(z)
+                z = z[self._screened(z)]
             taus = [0] + evaluation_steps(sk.n_steps, cfg.eval_steps - 1, cfg.restart_step)
             taus = taus[:cfg.eval_steps]
             self._evaluate(z)
@@ -479,20 +516,25 @@ class DCubed:
             if i > 0:
                 if cfg.guided(done, total):
                     centre = self._guided(centre)
-                z = self._couple(centre + spread * self._noise())
+                z = self._couple(centre + spread * self._noise(self.cfg.later_batch()))
         return False
 
-    def _screened(self, z):
-        """The screen_keep candidates of z (clean latents) with the lowest costs on the screening simulator,
-        best first; each screening rollout is charged screen_cost."""
-        costs = self.screen_problem.evaluate(self.actions(z))
-        self._evaluations += self.cfg.screen_charge()
-        return z[torch.as_tensor(np.argsort(costs, kind="stable")[:self.cfg.screen_keep])]
+    def _screened(self, z, scored=None):
+        """The indices of the screen_keep candidates of z (their latents `scored` when given) with the lowest
+        costs on the screening simulator, best first; each screening rollout is charged screen_cost."""
+        costs = self.screen_problem.evaluate(self.actions(z if scored is None else scored))
+        self._charge(len(costs) * self.cfg.screen_cost)
+        return torch.as_tensor(np.argsort(costs, kind="stable")[:self.cfg.screen_keep])
+
+    def _charge(self, rollouts: float):
+        """Add to the rollouts charged (rounded: fractional screening charges must not drift past a budget)."""
+        self._evaluations = round(self._evaluations + rollouts, 9)
 
     def _renoised_best(self, i):
-        """B samples of q(z_i | z_best): the lowest-cost latents evaluated so far, re-noised to step i."""
+        """Samples of q(z_i | z_best), as many as a later evaluation takes: the lowest-cost latents evaluated so
+        far, re-noised to step i."""
         abar = self.skills.ldm.alphas_cumprod[i]
-        return self._couple(abar.sqrt() * self._best[0] + (1 - abar).sqrt() * self._noise())
+        return self._couple(abar.sqrt() * self._best[0] + (1 - abar).sqrt() * self._noise(self.cfg.later_batch()))
 
     def _strided(self, progress, should_stop) -> bool:
         """The old sampler: K Gaussian jumps between K of the N steps (kept for the ablation)."""
@@ -530,13 +572,19 @@ class DCubed:
         candidate (and scores the means too) mu_i is rolled out with the next step's batch, B + 1 in one
         simulation, instead of alone: the same rollouts and the same result, one batched simulation fewer per
         evaluation (a batch of 1 uses one of the CPU's cores; docs/sim.md)."""
+        screen = self.cfg.screens_later() and len(z) > self.cfg.screen_keep
         if i == 0:
-            z_best = self._evaluate(self._ancestral(z, 0))
+            z = self._ancestral(z, 0)
+            z_best = self._evaluate(z[self._screened(z)] if screen else z)
             if self._batch_best < self._c_best or not self.cfg.select:
                 self._mu_best, self._c_best = z_best, self._batch_best
             return z_best, 0.0
         x0 = self.cfg.score == "x0"
-        z_best = self._evaluate(z, self._clean(z, i) if x0 else None)
+        scored = self._clean(z, i) if x0 else None
+        if screen:  # screen_every: the candidates screened, the screen_keep best rolled out for real
+            kept = self._screened(z, scored)
+            z, scored = z[kept], None if scored is None else scored[kept]
+        z_best = self._evaluate(z, scored)
         mu, var, _ = self.skills.posterior(self._flat(z_best), i, self.cfg.clip_x0)
         mu = self._unflat(mu)
         if x0:  # the mean is scored (and may be returned) as its clean prediction too
@@ -557,7 +605,7 @@ class DCubed:
         if pending is not None:
             self._settle_pending_mean(float(costs[-1]))
             costs = costs[:-1]
-        self._evaluations += len(costs)
+        self._charge(len(costs))
         b = int(np.argmin(costs))
         self._batch_best, self._current = float(costs[b]), float("nan")
         if costs[b] < self._best[1]:
@@ -575,7 +623,7 @@ class DCubed:
         it beats C_best (always, without selection)."""
         if cost is None:
             cost = float(self.mean_problem.evaluate(self.actions(mu))[0])
-        self._evaluations += 1
+        self._charge(1)
         self._current = cost
         if cost < self._best[1]:
             self._best = (mu.clone(), cost)
@@ -620,7 +668,7 @@ class DCubed:
     def _guided(self, mu: torch.Tensor) -> torch.Tensor:
         """mu - gamma * d cost(decode(mu)) / d mu, through the decoder and the differentiable simulator (one
         gradient rollout, charged gradient_cost)."""
-        self._evaluations += self.cfg.gradient_cost
+        self._charge(self.cfg.gradient_cost)
         self._gradient_rollouts += 1
         with torch.enable_grad():
             zg = mu.detach().requires_grad_(True)

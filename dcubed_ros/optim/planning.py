@@ -361,8 +361,8 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
             if cfg.guidance_scale > 0:
                 grad_problem = DifferentiableProblem(req.task, req.goal_index, req.profile, n_envs=1, arch=req.arch,
                                                      base=base, goal=goal)
-            if cfg.screening():
-                screen_problem = Problem(req.task, req.goal_index, req.profile, n_envs=cfg.screen_samples,
+            if cfg.screen_envs():
+                screen_problem = Problem(req.task, req.goal_index, req.profile, n_envs=cfg.screen_envs(),
                                          arch=req.arch, base=base, goal=goal, screen=True)
             result = DCubed(skills, problem, None, cfg, grad_problem, screen_problem).run(progress, should_stop)
         else:
