@@ -47,6 +47,10 @@ quick:
                                #   on all 36 cells: at 30 +0.029 [-0.002, +0.061] a run, IQM 0.284 -> 0.311; at 90
                                #   +0.035 [-0.012, +0.082], IQM 0.399 -> 0.442, Bun 0.214 -> 0.334; docs/eval/README.md,
                                #   fourteenth and fifteenth parts). The gradient-free baselines have the option too
+      screen_every: true       # every later evaluation screened too: 17 candidates for the charge of 8 (2 rolled out for
+                               #   real, 17 x 0.35 screened), the 2 best rolled out for real (a deviation, measured on
+                               #   all 36 cells: at 30 +0.019 [+0.002, +0.036] a run, IQM 0.311 -> 0.357; at 90
+                               #   +0.036 [+0.014, +0.062], IQM 0.442 -> 0.493; docs/eval/README.md, sixteenth part)
       coupled_hands: 0.5       # two-hand tasks: half of every batch drives both hands by one mirrored skill trajectory
                                #   (a deviation, measured at 30: Bun 0.015 -> 0.043, +0.027 [+0.005, +0.055]; Rope 0.203
                                #   -> 0.330, Dumpling 0.167 -> 0.137, both within their CIs; docs/eval/README.md, twelfth

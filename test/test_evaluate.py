@@ -513,13 +513,14 @@ def test_an_evaluation_without_a_budget_gets_the_profiles_dcubed_budget():
     """The documented full-protocol command leaves --budget out: every method then gets D-Cubed's 849 (50
     evaluations of 16 candidates and a mean, none at step 0); quick names its default_budget, the baselines' 90
     (three rounds of 30: a first batch screened, 31 at 0.35 a rollout and 2 for real where it would roll out
-    13, then 8 and a mean, then 8; 89.55 charged)."""
+    13; then two evaluations screened too, 17 at 0.35 and 2 for real where they would roll out 8, the first with
+    a mean; 89.25 charged)."""
     from dcubed_ros.cli import default_budget
     from dcubed_ros.optim.planning import PlanRequest, dcubed_config
 
     assert default_budget("quick") == 90
     cfg = dcubed_config(PlanRequest(method="dcubed", profile="quick"))
-    assert (cfg.restarts, cfg.eval_steps, cfg.first_batch(), cfg.screen_samples) == (3, 3, 2, 31)
+    assert (cfg.restarts, cfg.eval_steps, cfg.first_batch(), cfg.screen_samples, cfg.later_batch()) == (3, 3, 2, 31, 17)
     cost = cfg.screen_cost  # optim.screen_rollout_cost
-    assert cfg.budget() == pytest.approx(3 * (31 * cost + 2 + 9 + 8)) and cfg.budget() <= 90
+    assert cfg.budget() == pytest.approx(3 * (31 * cost + 2 + (17 * cost + 2 + 1) + (17 * cost + 2))) and cfg.budget() <= 90
     assert default_budget("paper") == 50 * (16 + 1) - 1

@@ -44,7 +44,8 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   the 13 real ones become 2 real and 31 screened: the rare sample that squeezes a stiff dough is drawn more
   often, and a first look ranks samples well enough for that (bench/bench_screen.py).
 
-* `screen_every` (with screen; off by default, measured in docs/eval/README.md) -- every later evaluation is
+* `screen_every` (with screen; on in the quick profile, measured on all 36 cells at 30 and at 90:
+  docs/eval/README.md, sixteenth part) -- every later evaluation is
   screened as the first batch is: it draws as many candidates as its B real rollouts pay for when screen_keep
   of them stay real (B = 8, screen_keep 2, 0.35 a screening rollout: 17 candidates, charged 7.95), rolls them
   all out on the screening simulator and the screen_keep best of them for real; the real costs select. So
