@@ -557,10 +557,10 @@ class DCubed:
 
     # -- one evaluation (Algorithm 1, lines 5-10)
     def _select(self, z, i):
-        """Roll out the B candidates at step i and the posterior mean mu_i of the best one (mu_best if it is
-        the best mean yet); returns the centre and spread of the next samples (at step i - 1): N(mu_i,
-        Sigma_i). At step 0 the candidates are first carried to clean latents, where the best one is its own
-        mean (no extra rollout).
+        """Roll out the B candidates at step i (with screen_every, the screen_keep best of later_batch()
+        screened) and the posterior mean mu_i of the best one (mu_best if it is the best mean yet); returns the
+        centre and spread of the next samples (at step i - 1): N(mu_i, Sigma_i). At step 0 the candidates are first
+        carried to clean latents, where the best one is its own mean (no extra rollout).
 
         Algorithm 1 centres the next samples on mu_best, which, when this step's mean is worse, is the mean of
         an earlier evaluation -- a latent of a noisier step. With every step evaluated that step is the one
@@ -573,7 +573,7 @@ class DCubed:
         candidate (and scores the means too) mu_i is rolled out with the next step's batch, B + 1 in one
         simulation, instead of alone: the same rollouts and the same result, one batched simulation fewer per
         evaluation (a batch of 1 uses one of the CPU's cores; docs/sim.md)."""
-        screen = self.cfg.screens_later() and len(z) > self.cfg.screen_keep
+        screen = self.cfg.screens_later()  # every later batch then has later_batch() > B >= screen_keep
         if i == 0:
             z = self._ancestral(z, 0)
             z_best = self._evaluate(z[self._screened(z)] if screen else z)
