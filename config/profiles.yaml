@@ -75,9 +75,10 @@ quick:
       noise_sigma: 1.0         # normalised latent units
       temperature: 0.1
       budget: 90
-                               # screen: true (D-Cubed's screened first batch, baselines/base.py) measured at 30 on
-                               #   Folding, Dumpling, Wrap, Flip: +0.017 [-0.007, +0.042]; off until all six are
-                               #   (docs/eval/README.md, fifteenth part)
+                               # screen: true (D-Cubed's screened first batch, baselines/base.py) measured on all 36
+                               #   cells: at 30 +0.015 [-0.001, +0.033], at 90 -0.021 [-0.051, +0.008] (lower on 23
+                               #   of 36), pooled -0.003; off, its better setting at the planner's default of 90
+                               #   (docs/eval/README.md, fifteenth to seventeenth parts)
     diffusion_es:
       samples: 10              # population; 1 initial + 8 generations
       init_steps: 20
