@@ -522,5 +522,6 @@ def test_an_evaluation_without_a_budget_gets_the_profiles_dcubed_budget():
     cfg = dcubed_config(PlanRequest(method="dcubed", profile="quick"))
     assert (cfg.restarts, cfg.eval_steps, cfg.first_batch(), cfg.screen_samples, cfg.later_batch()) == (3, 3, 2, 31, 17)
     cost = cfg.screen_cost  # optim.screen_rollout_cost
-    assert cfg.budget() == pytest.approx(3 * (31 * cost + 2 + (17 * cost + 2 + 1) + (17 * cost + 2))) and cfg.budget() <= 90
+    per_round = 31 * cost + 2 + (17 * cost + 2 + 1) + (17 * cost + 2)
+    assert cfg.budget() == pytest.approx(3 * per_round) and cfg.budget() <= 90
     assert default_budget("paper") == 50 * (16 + 1) - 1
