@@ -106,6 +106,12 @@ def restarts_for(budget: int, run_budget: int) -> int:
     return max(1, int(budget) // int(run_budget))
 
 
+def screens_paid_by(rollouts: float, keep: int, cost: float) -> int:
+    """Candidates a batch of `rollouts` plain rollouts can screen when `keep` of them are then rolled out for
+    real and each screening rollout is charged `cost` (D-Cubed's screen_every, the baselines' screen)."""
+    return int((rollouts - keep) / cost + 1e-9)
+
+
 def round_seed(seed: int, r: int) -> int:
     """The seed of round r of a run of `seed` (DCubedConfig.restarts, and the baselines' rounds): its own for
     round 0, then a derived stream for each later round."""
@@ -239,8 +245,7 @@ class DCubedConfig:
         """Candidates of each evaluation after the first: B, or with screen_every as many as B real rollouts pay
         for when screen_keep of them are rolled out for real and all are screened (8 -> 17 at 0.35 a rollout)."""
         if self.screen_every and self.screen:
-            screened = int((self.samples - self.screen_keep) / self.screen_cost + 1e-9)
-            return max(self.samples, screened)
+            return max(self.samples, screens_paid_by(self.samples, self.screen_keep, self.screen_cost))
         return self.samples
 
     def screens_later(self) -> bool:

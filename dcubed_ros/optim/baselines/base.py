@@ -17,7 +17,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..dcubed import Result, StepRecord
+from ..dcubed import Result, StepRecord, screens_paid_by
 
 
 class BudgetExceeded(RuntimeError):
@@ -136,7 +136,7 @@ class ScreenSettings:
         if not (1 <= self.screen_keep <= self.samples and self.screen_cost > 0):
             raise ValueError(f"{type(self).__name__}: screen_keep must be 1 to samples = {self.samples} and "
                              f"screen_cost > 0 (got {self.screen_keep}, {self.screen_cost})")
-        n = int((self.samples - self.screen_keep) / self.screen_cost + 1e-9)
+        n = screens_paid_by(self.samples, self.screen_keep, self.screen_cost)
         return n if n > self.samples else 0
 
 
