@@ -20,8 +20,9 @@ common:
     seed: 0
     brisk_fraction: 0.0        # share of brisk episodes (play_data.BRISK: up to the action limit, steady pushes,
                                # the wrist in +-0.25); measured at 0.4 and not shipped (docs/skills.md)
-    brisk_style: brisk         # how those episodes move: brisk, or reach (the brisk wrist, calm fingers); reach at
-                               # 0.4 of 150,000 steps measured and not shipped either (docs/skills.md)
+    brisk_style: brisk         # how those episodes move: brisk, reach (the brisk wrist, calm fingers) or command
+                               # (controls held at steady values); reach and command at 0.4 of 150,000 steps
+                               # measured and not shipped either (docs/skills.md)
     holdout_fraction: 0.1      # the last 10% of episodes are held out of training (for checks and tests)
   vae:
     latent_dim: 16

@@ -120,6 +120,30 @@ def test_reaching_play_moves_the_wrist_as_brisk_and_the_fingers_as_calm():
         generate(100, brisk_fraction=0.5, brisk_style="fast")
 
 
+def test_command_play_holds_controls_at_steady_values_and_stops_at_the_limits():
+    """`brisk_style: command` episodes hold each control at one value for a while (often the full action limit),
+    close the whole hand with the thumb, keep the joints inside their limits and the wrist inside its box; the
+    calm episodes of the dataset are those of a calm one."""
+    calm = generate(6000, seed=7)
+    cmd = generate(6000, seed=7, brisk_fraction=0.5, brisk_style="command")
+    assert cmd.info["brisk_style"] == "command"
+    active = [e for e in range(6) if is_brisk(e, 0.5)]
+    for e in set(range(6)) - set(active):
+        np.testing.assert_array_equal(calm.episode(e), cmd.episode(e))
+    for e in active:
+        a = cmd.episode(e)
+        assert np.all(np.abs(a) <= 1.0)
+        held = (np.abs(np.diff(a, axis=0)).max(1) == 0) & (np.abs(a[1:]).max(1) > 0.2)  # a steady command, moving
+        assert held.mean() > 0.3
+        assert (np.abs(a) == 1.0).any(axis=0)[16:].sum() >= 4     # the wrist at the full limit on most axes
+        q = cmd.joints(e)
+        assert np.all(q >= LOWER - 1e-9) and np.all(q <= UPPER + 1e-9)
+        travel = np.abs(np.cumsum(a[:, 16:19], 0)).max()
+        assert travel <= 0.25 / profile("quick")["action"]["base_translation"] + 1e-3   # float32 sums
+    hand = np.concatenate([cmd.episode(e) for e in active])[:, [1, 2, 3, 5, 6, 7, 9, 10, 11, 12, 13, 14, 15]]
+    assert (hand > 0.2).all(1).sum() > 10 and (hand < -0.2).all(1).sum() > 10   # the whole hand closes and opens
+
+
 def test_windows_stay_inside_episodes_and_split():
     d = generate(2500, seed=1, episode_steps=1000)
     assert list(d.starts) == [0, 1000, 2000, 2500]

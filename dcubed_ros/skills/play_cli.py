@@ -60,8 +60,9 @@ def add_arguments(p: argparse.ArgumentParser):
                         "open at up to the action limit (play_data.BRISK; the others: CALM); default: skills.yaml "
                         "data.brisk_fraction")
     g.add_argument("--brisk-style", default=None, choices=list(ACTIVE_STYLES),
-                   help="how those episodes move: brisk (fingers and wrist fast) or reach (the brisk wrist, calm "
-                        "fingers: play_data.REACH); default: skills.yaml data.brisk_style")
+                   help="how those episodes move: brisk (fingers and wrist fast), reach (the brisk wrist, calm "
+                        "fingers: play_data.REACH) or command (controls held at steady values, as with a gamepad: "
+                        "play_data.COMMAND); default: skills.yaml data.brisk_style")
     i = sub.add_parser("info", help="steps, episodes, sha256, provenance and motion statistics of a dataset")
     i.add_argument("file", nargs="?", help="a play .npz (default: the shipped one)")
     for q in (g, i):

@@ -13,8 +13,9 @@ closing the hand, moving single fingers, pinching, moving and flexing the wrist 
   episode started, or rests;
 * optionally (`brisk_fraction`, off in the shipped data) a share of brisk episodes (`BRISK`): fingers and
   wrist at up to the action limit, often in steady constant-velocity pushes, the wrist through a box twice
-  as wide; or of reaching episodes (`REACH`, `brisk_style: reach`): that wrist with calm fingers. Both
-  measured and not shipped: they plan worse (docs/skills.md).
+  as wide; or of reaching episodes (`REACH`, `brisk_style: reach`): that wrist with calm fingers; or of
+  command episodes (`COMMAND`, `brisk_style: command`): controls held at steady values, as with a gamepad.
+  All three measured and not shipped: they plan worse or no better (docs/skills.md).
 
 Everything is stored as actions in the contract of DESIGN.md: per step 22 numbers in [-1, 1], 16 joint
 deltas in units of `joint_delta_rad` and 6 base deltas in units of `base_translation` and
@@ -343,8 +344,56 @@ BRISK = PlayStyle(finger_speed=(0.5, 1.0), finger_steady=0.5, box=0.25, turn=0.8
 # Reaching play: BRISK's wrist (the whole workspace at up to the action limit) with CALM's fingers -- what the
 # two-hand tasks' approach needs, without the fast finger moves that toss Flip's disc (docs/skills.md).
 REACH = replace(BRISK, finger_speed=CALM.finger_speed, finger_steady=CALM.finger_steady)
-# the styles a dataset's active share (`brisk_fraction`) can move in, by name (skills.yaml data.brisk_style)
-ACTIVE_STYLES = {"brisk": BRISK, "reach": REACH}
+# Command play (`brisk_style: command`): a person driving the hand with a gamepad instead of reaching for
+# targets -- each control held at a steady value, often the full action limit, for a few to forty steps, then
+# released or switched: whole-hand closing and opening, one finger, the thumb, the wrist along or about one or
+# two axes, with holds. Commands that would push a joint past its limit or the wrist out of its box stop there.
+COMMAND_GROUPS = {"hand": FORWARD + PIP + DIP + FINGER_JOINTS["thumb"], "fingers": FORWARD + PIP + DIP,
+                  "forward": FORWARD, "pip": PIP + DIP, "side": SIDE,
+                  "thumb": FINGER_JOINTS["thumb"], "index": FINGER_JOINTS["index"][1:],
+                  "middle": FINGER_JOINTS["middle"][1:], "ring": FINGER_JOINTS["ring"][1:]}
+COMMAND = {"duration": (4, 41), "hold": 0.25, "fingers": 0.55, "wrist": 0.6, "full": 0.5, "box": 0.25, "turn": 0.8}
+# the styles a dataset's active share (`brisk_fraction`) can move in, by name (skills.yaml data.brisk_style);
+# COMMAND's episodes come from generate_command_episode, the PlayStyles' from generate_episode
+ACTIVE_STYLES = {"brisk": BRISK, "reach": REACH, "command": COMMAND}
+
+
+def _command_level(rng) -> float:
+    """A held command's value: the full action limit half the time, else a partial press, either sign."""
+    v = 1.0 if rng.random() < COMMAND["full"] else rng.uniform(0.3, 1.0)
+    return v if rng.random() < 0.5 else -v
+
+
+def generate_command_episode(rng, n_steps: int, joint_delta: float, base_translation: float,
+                             base_rotation: float):
+    """One episode of command play (COMMAND): (actions (n_steps, 22) in [-1, 1], start pose (16,))."""
+    lo, hi = LOWER + MARGIN, UPPER - MARGIN
+    q = np.clip(RELAXED * rng.uniform(0.0, 1.5) + rng.normal(0, 0.05, NUM_JOINTS), lo, hi)   # as generate_episode
+    q_start = q.copy()
+    box = np.array([COMMAND["box"] / base_translation] * 3 + [COMMAND["turn"] / base_rotation] * 3)
+    wrist = np.zeros(6)                    # where the wrist is, in action units from its start
+    actions = np.zeros((n_steps, ACTION_DIM), np.float32)
+    t = 0
+    while t < n_steps:
+        dur = int(rng.integers(*COMMAND["duration"]))
+        cmd = np.zeros(ACTION_DIM)
+        if rng.random() >= COMMAND["hold"]:
+            if rng.random() < COMMAND["fingers"]:   # one group, sometimes two at once
+                for name in rng.choice(list(COMMAND_GROUPS), size=int(rng.integers(1, 3)), replace=False):
+                    cmd[COMMAND_GROUPS[name]] = _command_level(rng)
+            if rng.random() < COMMAND["wrist"]:
+                for axis in rng.choice(6, size=int(rng.integers(1, 3)), replace=False):
+                    cmd[NUM_JOINTS + axis] = _command_level(rng)
+        for k in range(t, min(t + dur, n_steps)):
+            a = cmd.copy()
+            q_next = np.clip(q + a[:NUM_JOINTS] * joint_delta, lo, hi)      # a joint stops at its limit
+            a[:NUM_JOINTS] = (q_next - q) / joint_delta
+            w_next = np.clip(wrist + a[NUM_JOINTS:], -box, box)             # the wrist stops at its box
+            a[NUM_JOINTS:] = w_next - wrist
+            q, wrist = q_next, w_next
+            actions[k] = a
+        t += dur
+    return np.clip(actions, -1.0, 1.0), q_start
 
 
 def generate_episode(rng, n_steps: int, joint_delta: float, base_translation: float, base_rotation: float,
@@ -389,9 +438,12 @@ def generate(steps: int = 50000, seed: int = 0, episode_steps: int = 1000, profi
     lengths = [episode_steps] * (n_ep - 1) + [steps - episode_steps * (n_ep - 1)]
     acts, q0 = [], []
     for e, n in enumerate(lengths):
-        a, q = generate_episode(np.random.default_rng([seed, e]), n, act["joint_delta_rad"],
-                                act["base_translation"], act["base_rotation_rad"],
-                                style=active if is_brisk(e, brisk_fraction) else CALM)
+        rng, scales = np.random.default_rng([seed, e]), (act["joint_delta_rad"], act["base_translation"],
+                                                         act["base_rotation_rad"])
+        if brisk_style == "command" and is_brisk(e, brisk_fraction):
+            a, q = generate_command_episode(rng, n, *scales)
+        else:
+            a, q = generate_episode(rng, n, *scales, style=active if is_brisk(e, brisk_fraction) else CALM)
         acts.append(a)
         q0.append(q)
     starts = np.concatenate([[0], np.cumsum(lengths)])
