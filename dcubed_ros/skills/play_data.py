@@ -31,6 +31,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -353,9 +354,11 @@ COMMAND_GROUPS = {"hand": FORWARD + PIP + DIP + FINGER_JOINTS["thumb"], "fingers
                   "thumb": FINGER_JOINTS["thumb"], "index": FINGER_JOINTS["index"][1:],
                   "middle": FINGER_JOINTS["middle"][1:], "ring": FINGER_JOINTS["ring"][1:]}
 COMMAND = {"duration": (4, 41), "hold": 0.25, "fingers": 0.55, "wrist": 0.6, "full": 0.5, "box": 0.25, "turn": 0.8}
-# the styles a dataset's active share (`brisk_fraction`) can move in, by name (skills.yaml data.brisk_style);
-# COMMAND's episodes come from generate_command_episode, the PlayStyles' from generate_episode
-ACTIVE_STYLES = {"brisk": BRISK, "reach": REACH, "command": COMMAND}
+
+
+def _start_pose(rng) -> np.ndarray:
+    """An episode's start pose: around the relaxed hand, inside the generator's margins (every style)."""
+    return np.clip(RELAXED * rng.uniform(0.0, 1.5) + rng.normal(0, 0.05, NUM_JOINTS), LOWER + MARGIN, UPPER - MARGIN)
 
 
 def _command_level(rng) -> float:
@@ -368,8 +371,7 @@ def generate_command_episode(rng, n_steps: int, joint_delta: float, base_transla
                              base_rotation: float):
     """One episode of command play (COMMAND): (actions (n_steps, 22) in [-1, 1], start pose (16,))."""
     lo, hi = LOWER + MARGIN, UPPER - MARGIN
-    q = np.clip(RELAXED * rng.uniform(0.0, 1.5) + rng.normal(0, 0.05, NUM_JOINTS), lo, hi)   # as generate_episode
-    q_start = q.copy()
+    q_start = q = _start_pose(rng)
     box = np.array([COMMAND["box"] / base_translation] * 3 + [COMMAND["turn"] / base_rotation] * 3)
     wrist = np.zeros(6)                    # where the wrist is, in action units from its start
     actions = np.zeros((n_steps, ACTION_DIM), np.float32)
@@ -399,8 +401,7 @@ def generate_command_episode(rng, n_steps: int, joint_delta: float, base_transla
 def generate_episode(rng, n_steps: int, joint_delta: float, base_translation: float, base_rotation: float,
                      style: PlayStyle = CALM):
     """One episode in `style`: (actions (n_steps, 22) in [-1, 1], start pose (16,))."""
-    q_start = np.clip(RELAXED * rng.uniform(0.0, 1.5) + rng.normal(0, 0.05, NUM_JOINTS), LOWER + MARGIN,
-                      UPPER - MARGIN)
+    q_start = _start_pose(rng)
     speed = style.finger_speed    # peak joint speed, a fraction of the action limit (calm: 80%)
     speed = tuple(joint_delta * v for v in speed) if isinstance(speed, tuple) else joint_delta * speed
     q = _plan(rng, n_steps + 1, q_start, _finger_target, speed, min_dur=8, hold=(3, 30), overlap=0.3,
@@ -419,6 +420,12 @@ def generate_episode(rng, n_steps: int, joint_delta: float, base_translation: fl
     return np.clip(actions, -1.0, 1.0).astype(np.float32), q[0]
 
 
+# The styles a dataset's active share (`brisk_fraction`) can move in, by name (skills.yaml data.brisk_style):
+# each makes one episode, (rng, n_steps, joint_delta, base_translation, base_rotation) -> (actions, start pose).
+ACTIVE_STYLES = {"brisk": partial(generate_episode, style=BRISK), "reach": partial(generate_episode, style=REACH),
+                 "command": generate_command_episode}
+
+
 def is_brisk(e: int, brisk_fraction: float) -> bool:
     """Whether episode e is brisk play: the share `brisk_fraction` of episodes, spread evenly through
     the dataset (so the held-out last episodes have both kinds)."""
@@ -429,21 +436,18 @@ def generate(steps: int = 50000, seed: int = 0, episode_steps: int = 1000, profi
              brisk_fraction: float = 0.0, brisk_style: str = "brisk") -> PlayData:
     """Synthetic play data: ceil(steps / episode_steps) episodes, reproducible from `seed` (episode e draws
     from the generator seeded (seed, e), so a longer dataset extends a shorter one). `brisk_fraction` of
-    the episodes move in the style `brisk_style` names (ACTIVE_STYLES: BRISK or REACH), the others as CALM."""
+    the episodes move in the style `brisk_style` names (ACTIVE_STYLES: BRISK, REACH or COMMAND), the others as
+    CALM."""
     if brisk_style not in ACTIVE_STYLES:
         raise ValueError(f"play data: unknown brisk_style {brisk_style!r} (one of {', '.join(ACTIVE_STYLES)})")
-    active = ACTIVE_STYLES[brisk_style]
     act = sim_profile(profile)["action"]
     n_ep = max(1, int(np.ceil(steps / episode_steps)))
     lengths = [episode_steps] * (n_ep - 1) + [steps - episode_steps * (n_ep - 1)]
     acts, q0 = [], []
     for e, n in enumerate(lengths):
-        rng, scales = np.random.default_rng([seed, e]), (act["joint_delta_rad"], act["base_translation"],
-                                                         act["base_rotation_rad"])
-        if brisk_style == "command" and is_brisk(e, brisk_fraction):
-            a, q = generate_command_episode(rng, n, *scales)
-        else:
-            a, q = generate_episode(rng, n, *scales, style=active if is_brisk(e, brisk_fraction) else CALM)
+        make_episode = ACTIVE_STYLES[brisk_style] if is_brisk(e, brisk_fraction) else generate_episode  # CALM
+        a, q = make_episode(np.random.default_rng([seed, e]), n, act["joint_delta_rad"], act["base_translation"],
+                            act["base_rotation_rad"])
         acts.append(a)
         q0.append(q)
     starts = np.concatenate([[0], np.cumsum(lengths)])
