@@ -10,7 +10,8 @@ the best re-noised to step N), prior (no selection inside the reverse process: t
 LDM samples, the best returned -- what the guidance adds to plain sampling); a variant may add `-bM` (B = M
 for it), `-fill` (the rollouts K whole evaluations leave over go to the first batch) and `-x0` (evaluations at
 steps > 0 roll out the candidates' predicted clean latents) and `-iidN` (N of the first batch are iid N(0, I)
-skill latents, the VAE's prior, instead of LDM samples) and `-shareP` (with -fill: the first batch takes at least
+skill latents, the VAE's prior, instead of LDM samples) and `-secN` (N of the first batch are samples of
+--second-ldm, DCubedConfig.first_second_ldm) and `-shareP` (with -fill: the first batch takes at least
 P% of the budget, K fewer evaluations) and `-cpP` (two-hand tasks: P% of every batch move both hands by one
 mirrored skill trajectory, DCubedConfig.coupled_hands) and `-rN` (the budget split into N rounds,
 DCubedConfig.restarts) and `-refine` (with -rN: the rounds after the first refine the best so far, no first
@@ -32,7 +33,7 @@ import torch
 from dcubed_ros import config
 from dcubed_ros.optim.dcubed import DCubed, DCubedConfig
 from dcubed_ros.optim.problem import Problem
-from dcubed_ros.skills.pretrained import load_skills
+from dcubed_ros.skills.pretrained import load_second_ldm, load_skills
 
 
 def variant(name: str, samples: int) -> dict:
@@ -58,6 +59,8 @@ def variant(name: str, samples: int) -> dict:
             out["first_share"] = int(extra[5:]) / 100
         elif extra.startswith("iid") and extra[3:].isdigit():
             out["first_iid"] = int(extra[3:])
+        elif extra.startswith("sec") and extra[3:].isdigit():
+            out["first_second_ldm"] = int(extra[3:])
         elif extra.startswith("cp") and extra[2:].isdigit():
             out["coupled_hands"] = int(extra[2:]) / 100
         elif extra.startswith("scr") and (extra[3:].isdigit() or not extra[3:]):
@@ -73,7 +76,7 @@ def variant(name: str, samples: int) -> dict:
         elif extra.startswith("b") and extra[1:].isdigit():
             out["samples"] = int(extra[1:])
         else:
-            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, cpP, rN, refine, scrN or every)")
+            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, secN, cpP, rN, refine, scrN or every)")
     return out
 
 
@@ -85,10 +88,12 @@ def main():
     ap.add_argument("--samples", type=int, default=8, help="B (default: 8)")
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--checkpoints", help="folder of vae.pt and ldm.pt (default: the shipped quick skills)")
+    ap.add_argument("--second-ldm", help="an LDM over the same VAE's latents that -secN variants draw from")
     ap.add_argument("--out", help="append every row to this JSON-lines file too")
     args = ap.parse_args()
     torch.set_num_threads(1)
     skills = load_skills("quick", args.checkpoints)
+    second = load_second_ldm(args.second_ldm, skills) if args.second_ldm else None
     screen_cost = float(config.profile("quick")["optim"]["screen_rollout_cost"])
     configs = {name: DCubedConfig(**variant(name, args.samples), screen_cost=screen_cost).fit_budget(args.budget)
                for name in args.variants.split(",")}
@@ -105,14 +110,14 @@ def main():
             for name, cfg in configs.items():
                 cfg.seed = seed
                 start = time.perf_counter()
-                res = DCubed(skills, prob, None, cfg, screen_problem=screen).run()
+                res = DCubed(skills, prob, None, cfg, screen_problem=screen, second_ldm=second).run()
                 final = prob.rollout(res.actions[None])[0]
                 row = {"task": task, "goal": int(goal), "seed": seed, "variant": name, "B": cfg.samples,
                        "first_batch": cfg.first_batch(), "screened": cfg.screen_samples if cfg.screening() else 0,
                        "K": cfg.eval_steps, "budget": args.budget, "rollouts": res.evaluations,
                        "improvement": float(prob.improvement(final)), "in_loop_cost": res.cost,
                        "first_batch_best": res.history[0].batch_best, "wall_s": time.perf_counter() - start,
-                       "checkpoints": args.checkpoints or "shipped"}
+                       "checkpoints": args.checkpoints or "shipped", "second_ldm": args.second_ldm}
                 print(json.dumps(row), flush=True)
                 if args.out:
                     with open(args.out, "a") as f:

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from dcubed_ros.optim.dcubed import IID_STREAM, RESTART_STREAM, DCubed, DCubedConfig, evaluation_steps, stream_seed, strided_schedule
+from dcubed_ros.optim.dcubed import IID_STREAM, RESTART_STREAM, SECOND_LDM_STREAM, DCubed, DCubedConfig, evaluation_steps, stream_seed, strided_schedule
 from dcubed_ros.optim.problem import Problem
-from dcubed_ros.skills.pretrained import load_skills
+from dcubed_ros.skills import checkpoint as ckpt
+from dcubed_ros.skills.pretrained import load_second_ldm, load_skills, shipped_dir
 
 
 @pytest.fixture(scope="module")
@@ -239,6 +240,38 @@ def test_the_first_batch_can_mix_in_the_vae_prior():
     assert DCubedConfig(samples=3, start="samples", first_iid=9).first_iid_count() == 3  # at most the whole batch
     with pytest.raises(ValueError, match="first_iid"):
         DCubedConfig(first_iid=2)  # the paper's start has no first batch of clean samples
+
+
+def test_the_first_batch_can_draw_from_a_second_ldm_over_the_same_vae(tmp_path):
+    """first_second_ldm: that many of the first batch's candidates (before the iid ones) are clean samples of a
+    second LDM over the same VAE (its own generator), converted from its normalisation to the LDM's; the others
+    are the LDM samples a run without them draws, and the budget is the same. An LDM of another VAE is refused."""
+    skills = load_skills("quick")
+    second = load_second_ldm(shipped_dir("quick") / "ldm.pt", skills)
+    second.ldm.latent_mean += 0.5  # its own statistics: the conversion must undo them
+    second.ldm.latent_std *= 2.0
+    cfg = DCubedConfig(samples=3, seed=4, start="samples", fill_budget=True, first_second_ldm=1,
+                       first_iid=1).fit_budget(12)
+    toy = CountingToy(5)
+    res = DCubed(skills, toy, None, cfg, second_ldm=second).run()
+    assert [len(a) for a in toy.seen] == [5, 3, 4] and res.evaluations == 12
+    np.testing.assert_allclose(toy.seen[0][:3], plain_first(skills), atol=1e-5)
+    z = second.sample(1, torch.Generator().manual_seed(stream_seed(4, SECOND_LDM_STREAM)), cfg.clip_x0)
+    theirs = second.decode(z).numpy()  # the second LDM's sample, decoded in its own units
+    np.testing.assert_allclose(toy.seen[0][3], theirs[0], atol=1e-4)
+    assert np.abs(toy.seen[0][3] - toy.seen[0][:3]).max() > 0.05  # not one of the LDM's samples
+    iid = torch.randn((1, 1, skills.n_latents, skills.latent_dim),
+                      generator=torch.Generator().manual_seed(stream_seed(4, IID_STREAM)))
+    np.testing.assert_allclose(toy.seen[0][4], skills.decode(iid[:, 0]).numpy()[0], atol=1e-5)  # iid ones last
+    with pytest.raises(ValueError, match="second LDM"):
+        DCubed(skills, CountingToy(5), None, cfg)
+    with pytest.raises(ValueError, match="first_second_ldm"):
+        DCubedConfig(first_second_ldm=2)  # the paper's start has no first batch of clean samples
+    other = ckpt.load(shipped_dir("quick") / "ldm.pt", "ldm")
+    other["vae_hash"] = "0" * 64
+    ckpt.save(tmp_path / "ldm.pt", other)
+    with pytest.raises(ckpt.CheckpointError, match="another VAE"):
+        load_second_ldm(tmp_path / "ldm.pt", skills)
 
 
 def test_the_first_batch_can_be_screened_on_a_cheaper_simulator():

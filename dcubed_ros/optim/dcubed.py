@@ -36,6 +36,10 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
 * `first_iid` (with start: samples) -- that many of the first batch's candidates are iid N(0, I) skill
   latents, the VAE's prior (skill-MPPI's samples), instead of the LDM's: motions the LDM prior rarely makes
   (Bun's squeezes) get a chance in the first evaluation (measured: off, docs/eval/README.md).
+* `first_second_ldm` (with start: samples; needs a `second_ldm`) -- that many of the first batch's candidates
+  (the last ones before the iid ones) are samples of a second LDM over the same VAE's latents, trained on other
+  play (command play: held, vigorous commands), instead of the LDM's: the first evaluation draws from both
+  priors, and everything after it refines with the LDM, so the tasks its calm prior suits keep most of it.
 
 * `screen` (with start: samples; on in the quick profile, measured on all 36 cells at 30 and at 90:
   docs/eval/README.md, fourteenth and fifteenth parts) -- the first batch's clean samples are rolled out on the
@@ -97,6 +101,7 @@ from .latents import coupled_indices, latents_to_actions, latents_to_actions_tor
 SCHEDULES = ("full", "strided")
 # random streams of a run besides its own (seed): the first batch's extra samples, its prior samples, restart r
 EXTRA_STREAM, IID_STREAM, RESTART_STREAM = 1, 2, 3
+SECOND_LDM_STREAM = 0  # the rounds take RESTART_STREAM and up
 STARTS = ("noise", "samples")
 SCORES = ("noisy", "x0")
 
@@ -138,6 +143,9 @@ class DCubedConfig:
     # start: samples -- of the first evaluation's candidates, this many (the last ones) are iid N(0, I) skill
     # latents, the VAE's prior in normalised units (what skill-MPPI samples), instead of LDM samples
     first_iid: int = 0
+    # start: samples -- of the first evaluation's candidates, this many (the last ones before the iid ones) are
+    # samples of the second LDM (DCubed's second_ldm: the same VAE, other play), in the LDM's normalised units
+    first_second_ldm: int = 0
     fill_budget: bool = False  # fit_budget gives the first evaluation what K evaluations of B leave over
     # fill_budget -- the first evaluation's least share of a budget (fit_budget); K evaluations of B take what is
     # left, and what they leave goes to the first batch too. 0: K as many as fit, the first batch what remains
@@ -192,6 +200,10 @@ class DCubedConfig:
             raise ValueError("dcubed: first_iid is part of the first batch of start: samples")
         if self.first_iid < 0:
             raise ValueError(f"dcubed: first_iid must be >= 0 (got {self.first_iid})")
+        if self.first_second_ldm and self.start != "samples":
+            raise ValueError("dcubed: first_second_ldm is part of the first batch of start: samples")
+        if self.first_second_ldm < 0:
+            raise ValueError(f"dcubed: first_second_ldm must be >= 0 (got {self.first_second_ldm})")
         if self.schedule == "strided" and self.start != "noise":
             raise ValueError("dcubed: the strided schedule starts from noise (start: noise)")
         if not 0.0 <= self.first_share < 1.0 or (self.first_share and not self.fill_budget):
@@ -280,6 +292,10 @@ class DCubedConfig:
     def first_iid_count(self) -> int:
         """The first batch's iid prior latents: first_iid, at most the whole first batch."""
         return min(self.first_iid, self.first_drawn())
+
+    def first_second_ldm_count(self) -> int:
+        """The first batch's samples of the second LDM: first_second_ldm, at most what the iid ones leave."""
+        return min(self.first_second_ldm, self.first_drawn() - self.first_iid_count())
 
     def steps_for_budget(self, budget: int) -> int:
         """The most evaluations whose rollouts fit the budget (at least 1)."""
@@ -391,17 +407,21 @@ def evaluation_steps(n_steps: int, k: int, first: int | None = None) -> list[int
 class DCubed:
     """Optimise one task problem with the skills' LDM; `problem` scores up to its n_envs candidates at once
     and `mean_problem` the predicted means, one at a time (None: `problem`, in its first environment);
-    `screen_problem`, the same goal on the screening simulator (Problem(screen=True)), screens the first batch."""
+    `screen_problem`, the same goal on the screening simulator (Problem(screen=True)), screens the first batch;
+    `second_ldm`, a second diffusion model over the same VAE's latents (pretrained.load_second_ldm), draws
+    first_second_ldm of the first batch's candidates."""
 
     def __init__(self, skills, problem, mean_problem=None, cfg: DCubedConfig | None = None, grad_problem=None,
-                 screen_problem=None):
-        self.skills, self.problem = skills, problem
+                 screen_problem=None, second_ldm=None):
+        self.skills, self.problem, self.second_ldm = skills, problem, second_ldm
         self.mean_problem = problem if mean_problem is None else mean_problem
         self.cfg = cfg or DCubedConfig()
         self.grad_problem = grad_problem  # a one-environment DifferentiableProblem, for the guided ablation
         self.screen_problem = screen_problem
         if self.cfg.guidance_scale > 0 and grad_problem is None:
             raise ValueError("gradient guidance (guidance_scale > 0) needs a differentiable problem")
+        if self.cfg.first_second_ldm and second_ldm is None:
+            raise ValueError("first_second_ldm > 0 draws from a second LDM; none was given (second_ldm)")
         screened = self.cfg.screen_envs()
         if screened and (screen_problem is None or screen_problem.n_envs < screened):
             raise ValueError(f"screening {screened} candidates needs a screening problem of as many "
@@ -490,7 +510,11 @@ class DCubed:
                 z = self._couple(torch.cat([z, self._noise(extra, extra_gen)]))
             for i in range(top, -1, -1):
                 z = self._ancestral(z, i, extra_gen)
-            n_iid = cfg.first_iid_count()
+            n_iid, n_second = cfg.first_iid_count(), cfg.first_second_ldm_count()
+            if n_second:  # the n_second before the iid ones are the second LDM's (a generator of their own)
+                end = len(z) - n_iid
+                z[end - n_second:end] = self._second_ldm_samples(n_second, stream_seed(self._seed, SECOND_LDM_STREAM))
+                z = self._couple(z)
             if n_iid:  # the last n_iid candidates are the VAE prior's instead (their own generator again)
                 iid_gen = torch.Generator(device=sk.device).manual_seed(stream_seed(self._seed, IID_STREAM))
                 z[len(z) - n_iid:] = self._noise(n_iid, iid_gen)
@@ -655,6 +679,14 @@ class DCubed:
         """Standard normal latents for n samples (default B), from the run's generator unless told."""
         shape = self._shape if n is None else (n,) + self._shape[1:]
         return torch.randn(shape, generator=self._gen if gen is None else gen, device=self.skills.device)
+
+    def _second_ldm_samples(self, n: int, seed: int):
+        """n clean samples (n, hands, 15, Z) of the second LDM, a trajectory per hand, in the LDM's normalised
+        units (each model normalises the VAE's latents by the statistics of its own play data)."""
+        gen = torch.Generator(device=self.skills.device).manual_seed(seed)
+        z = self.second_ldm.sample(n * self.n_hands, gen, self.cfg.clip_x0)
+        z = self.skills.ldm.normalise(self.second_ldm.ldm.unnormalise(z))
+        return self._unflat(z)
 
     def _clean(self, z, i):
         """The LDM's prediction of the clean latents of z at step i."""

@@ -146,3 +146,15 @@ def load_skills(profile: str = "quick", directory=None, device="cpu") -> Skills:
         raise ckpt.CheckpointError(f"{lpath} was trained on the latents of another VAE than {vpath}; "
                                    "retrain the LDM (dcubed train ldm) or use its VAE")
     return Skills(vae_from_checkpoint(vdata), ldm_from_checkpoint(ldata), profile, (vpath, lpath)).to(device)
+
+
+def load_second_ldm(path, skills: Skills, device=None) -> Skills:
+    """A second LDM over `skills`' VAE (trained on other play: `dcubed train ldm --vae <its vae.pt>`), as Skills
+    sharing that VAE: what D-Cubed's first_second_ldm draws from. Raises CheckpointError naming the file when it
+    is missing, corrupt, of another profile, or trained on another VAE's latents."""
+    data = ckpt.load(path, "ldm", profile=skills.profile)
+    if data.get("vae_hash") != ckpt.state_hash(skills.vae.state_dict()):
+        raise ckpt.CheckpointError(f"{path} was trained on the latents of another VAE than the skills' "
+                                   f"({skills.files[0] if skills.files else 'given'}); train it with --vae on that VAE")
+    return Skills(skills.vae, ldm_from_checkpoint(data), skills.profile, (*skills.files[:1], Path(path))).to(
+        device or skills.device)
