@@ -11,7 +11,8 @@ LDM samples, the best returned -- what the guidance adds to plain sampling); a v
 for it), `-fill` (the rollouts K whole evaluations leave over go to the first batch) and `-x0` (evaluations at
 steps > 0 roll out the candidates' predicted clean latents) and `-iidN` (N of the first batch are iid N(0, I)
 skill latents, the VAE's prior, instead of LDM samples) and `-secN` (N of the first batch are samples of
---second-ldm, DCubedConfig.first_second_ldm) and `-shareP` (with -fill: the first batch takes at least
+--second-ldm, DCubedConfig.first_second_ldm; `-follow` with it: the refinement carried by the LDM whose
+sample is the best so far, DCubedConfig.follow_best_prior) and `-shareP` (with -fill: the first batch takes at least
 P% of the budget, K fewer evaluations) and `-cpP` (two-hand tasks: P% of every batch move both hands by one
 mirrored skill trajectory, DCubedConfig.coupled_hands) and `-rN` (the budget split into N rounds,
 DCubedConfig.restarts) and `-refine` (with -rN: the rounds after the first refine the best so far, no first
@@ -61,6 +62,8 @@ def variant(name: str, samples: int) -> dict:
             out["first_iid"] = int(extra[3:])
         elif extra.startswith("sec") and extra[3:].isdigit():
             out["first_second_ldm"] = int(extra[3:])
+        elif extra == "follow":
+            out["follow_best_prior"] = True
         elif extra.startswith("cp") and extra[2:].isdigit():
             out["coupled_hands"] = int(extra[2:]) / 100
         elif extra.startswith("scr") and (extra[3:].isdigit() or not extra[3:]):
@@ -76,7 +79,7 @@ def variant(name: str, samples: int) -> dict:
         elif extra.startswith("b") and extra[1:].isdigit():
             out["samples"] = int(extra[1:])
         else:
-            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, secN, cpP, rN, refine, scrN or every)")
+            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, secN, follow, cpP, rN, refine, scrN or every)")
     return out
 
 

@@ -9,7 +9,7 @@ import torch
 from dcubed_ros.optim.dcubed import IID_STREAM, RESTART_STREAM, SECOND_LDM_STREAM, DCubed, DCubedConfig, evaluation_steps, stream_seed, strided_schedule
 from dcubed_ros.optim.problem import Problem
 from dcubed_ros.skills import checkpoint as ckpt
-from dcubed_ros.skills.pretrained import load_second_ldm, load_skills, shipped_dir
+from dcubed_ros.skills.pretrained import ReframedLDM, load_second_ldm, load_skills, shipped_dir
 
 
 @pytest.fixture(scope="module")
@@ -272,6 +272,51 @@ def test_the_first_batch_can_draw_from_a_second_ldm_over_the_same_vae(tmp_path):
     ckpt.save(tmp_path / "ldm.pt", other)
     with pytest.raises(ckpt.CheckpointError, match="another VAE"):
         load_second_ldm(tmp_path / "ldm.pt", skills)
+
+
+class FavouredRange(CountingToy):
+    """CountingToy whose first batch's candidates outside [lo, hi) cost more than any other."""
+
+    def __init__(self, n_envs, lo, hi):
+        super().__init__(n_envs)
+        self.lo, self.hi = lo, hi
+
+    def evaluate(self, actions):
+        costs = super().evaluate(actions)
+        if len(self.seen) == 1:
+            outside = np.ones(len(costs), dtype=bool)
+            outside[self.lo:self.hi] = False
+            costs[outside] += 10.0
+        return costs
+
+
+def test_the_refinement_can_follow_the_prior_that_drew_the_best_sample():
+    """follow_best_prior: where the second LDM drew the best first candidate, the later evaluations are carried
+    by the second LDM (in the first's units: ReframedLDM); where the LDM drew it, the run is the one without."""
+    skills = load_skills("quick")
+    second = load_second_ldm(shipped_dir("quick") / "ldm.pt", skills)
+    second.ldm.latent_mean += 0.5  # another LDM's statistics: its steps differ from the LDM's in the LDM's units
+    second.ldm.latent_std *= 2.0
+    frame = ReframedLDM(second.ldm, skills.ldm)
+    z = torch.randn(2, skills.n_latents, skills.latent_dim, generator=torch.Generator().manual_seed(0))
+    np.testing.assert_allclose(skills.decode(frame.to_frame(z)), second.decode(z), atol=1e-5)  # one latent, two units
+    mean, var, _ = frame.posterior(frame.to_frame(z), 50, 3.0)
+    own_mean, own_var, _ = second.ldm.posterior(z, 50, 3.0)
+    np.testing.assert_allclose(frame.to_own(mean), own_mean, atol=1e-5)
+    np.testing.assert_allclose(var, own_var * frame.scale ** 2, rtol=1e-6)
+    runs = {}
+    for follow in (False, True):
+        for lo, hi in ((3, 5), (0, 3)):  # the second LDM's two candidates win the first batch, or the LDM's three
+            cfg = DCubedConfig(samples=3, seed=4, start="samples", fill_budget=True, first_second_ldm=2,
+                               follow_best_prior=follow).fit_budget(12)
+            toy = FavouredRange(5, lo, hi)
+            res = DCubed(skills, toy, None, cfg, second_ldm=second).run()
+            assert res.evaluations == 12
+            runs[follow, lo] = toy.seen
+    np.testing.assert_allclose(runs[True, 0][1], runs[False, 0][1], atol=1e-6)  # the LDM's sample won: no switch
+    assert np.abs(runs[True, 3][1] - runs[False, 3][1]).max() > 0.01  # the second LDM's won: it carries them
+    with pytest.raises(ValueError, match="follow_best_prior"):
+        DCubedConfig(start="samples", follow_best_prior=True)  # nothing to follow without a second LDM
 
 
 def test_the_first_batch_can_be_screened_on_a_cheaper_simulator():

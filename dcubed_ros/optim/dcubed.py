@@ -40,6 +40,8 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   (the last ones before the iid ones) are samples of a second LDM over the same VAE's latents, trained on other
   play (command play: held, vigorous commands), instead of the LDM's: the first evaluation draws from both
   priors, and everything after it refines with the LDM, so the tasks its calm prior suits keep most of it.
+  With `follow_best_prior` the refinement is carried by the LDM whose sample is the best so far instead: the
+  two LDMs are one mixture prior, and a sample's later steps stay with the component it was drawn from.
 
 * `screen` (with start: samples; on in the quick profile, measured on all 36 cells at 30 and at 90:
   docs/eval/README.md, fourteenth and fifteenth parts) -- the first batch's clean samples are rolled out on the
@@ -96,6 +98,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from ..skills.pretrained import ReframedLDM
 from .latents import coupled_indices, latents_to_actions, latents_to_actions_torch, mirrors_second_hand
 
 SCHEDULES = ("full", "strided")
@@ -146,6 +149,9 @@ class DCubedConfig:
     # start: samples -- of the first evaluation's candidates, this many (the last ones before the iid ones) are
     # samples of the second LDM (DCubed's second_ldm: the same VAE, other play), in the LDM's normalised units
     first_second_ldm: int = 0
+    # with first_second_ldm -- each round's evaluations after its first are carried by the LDM that drew the lowest-
+    # cost latents so far (the second LDM's, or the LDM's), not always by the LDM
+    follow_best_prior: bool = False
     fill_budget: bool = False  # fit_budget gives the first evaluation what K evaluations of B leave over
     # fill_budget -- the first evaluation's least share of a budget (fit_budget); K evaluations of B take what is
     # left, and what they leave goes to the first batch too. 0: K as many as fit, the first batch what remains
@@ -204,6 +210,8 @@ class DCubedConfig:
             raise ValueError("dcubed: first_second_ldm is part of the first batch of start: samples")
         if self.first_second_ldm < 0:
             raise ValueError(f"dcubed: first_second_ldm must be >= 0 (got {self.first_second_ldm})")
+        if self.follow_best_prior and not self.first_second_ldm:
+            raise ValueError("dcubed: follow_best_prior chooses between the LDM and a second one (first_second_ldm)")
         if self.schedule == "strided" and self.start != "noise":
             raise ValueError("dcubed: the strided schedule starts from noise (start: noise)")
         if not 0.0 <= self.first_share < 1.0 or (self.first_share and not self.fill_budget):
@@ -413,7 +421,8 @@ class DCubed:
 
     def __init__(self, skills, problem, mean_problem=None, cfg: DCubedConfig | None = None, grad_problem=None,
                  screen_problem=None, second_ldm=None):
-        self.skills, self.problem, self.second_ldm = skills, problem, second_ldm
+        self.skills, self.problem = skills, problem
+        self.second_ldm = None if second_ldm is None else ReframedLDM(second_ldm.ldm, skills.ldm)
         self.mean_problem = problem if mean_problem is None else mean_problem
         self.cfg = cfg or DCubedConfig()
         self.grad_problem = grad_problem  # a one-environment DifferentiableProblem, for the guided ablation
@@ -461,6 +470,7 @@ class DCubed:
         cfg = self.cfg
         self._shape = (cfg.samples, self.n_hands, self.skills.n_latents, self.skills.latent_dim)
         self._best = (None, np.inf)  # the lowest-cost latents evaluated (sample or mean) and their cost
+        self._best_from_second = False  # whether the second LDM drew them (or carried them down)
         self._evaluations, self._gradient_rollouts = 0, 0
         self._history, self._start = [], time.perf_counter()
         walk = self._strided if cfg.schedule == "strided" else self._full
@@ -474,6 +484,7 @@ class DCubed:
             self._gen = torch.Generator(device=self.skills.device).manual_seed(self._seed)
             self._mu_best, self._c_best = None, np.inf
             self._pending_mean = None  # a mean whose rollout waits for the next batch (see _select)
+            self._ldm = self.skills.ldm  # the LDM that carries the samples down (follow_best_prior may switch)
             cancelled = walk(progress, should_stop)
             if self._pending_mean is not None:  # cancelled with a mean not rolled out yet: roll it out alone
                 self._settle_pending_mean()
@@ -497,6 +508,7 @@ class DCubed:
             taus = evaluation_steps(sk.n_steps, cfg.eval_steps - 1, cfg.restart_step)
             self._mu_best, self._c_best = self._best
             top = cfg.restart_step
+            self._follow_best_prior()
             z = self._renoised_best(top)
         elif cfg.start == "samples":
             # the first evaluation: first_batch() clean samples of the LDM (no selection on the way), then the
@@ -511,25 +523,28 @@ class DCubed:
             for i in range(top, -1, -1):
                 z = self._ancestral(z, i, extra_gen)
             n_iid, n_second = cfg.first_iid_count(), cfg.first_second_ldm_count()
+            from_second = torch.zeros(len(z), dtype=torch.bool)
             if n_second:  # the n_second before the iid ones are the second LDM's (a generator of their own)
                 end = len(z) - n_iid
                 z[end - n_second:end] = self._second_ldm_samples(n_second, stream_seed(self._seed, SECOND_LDM_STREAM))
-                z = self._couple(z)
+                z, from_second[end - n_second:end] = self._couple(z), True
             if n_iid:  # the last n_iid candidates are the VAE prior's instead (their own generator again)
                 iid_gen = torch.Generator(device=sk.device).manual_seed(stream_seed(self._seed, IID_STREAM))
                 z[len(z) - n_iid:] = self._noise(n_iid, iid_gen)
                 z = self._couple(z)
             if cfg.screening():
-                z = z[self._screened(z)]
+                kept = self._screened(z)
+                z, from_second = z[kept], from_second[kept]
             taus = [0] + evaluation_steps(sk.n_steps, cfg.eval_steps - 1, cfg.restart_step)
             taus = taus[:cfg.eval_steps]
-            self._evaluate(z)
+            self._evaluate(z, from_second=from_second)
             self._mu_best, self._c_best = self._best  # clean latents: each candidate is its own mean
             self._report(1, 0, len(taus), progress)
             done = 1
             if len(taus) == 1 or (should_stop is not None and should_stop()):
                 return len(taus) > 1
             top = cfg.restart_step  # with K = 2 the one evaluation left is of the clean latents, at step 0
+            self._follow_best_prior()
             z = self._renoised_best(top)
         else:
             z, taus = self._couple(self._noise()), evaluation_steps(sk.n_steps, cfg.eval_steps)
@@ -560,11 +575,19 @@ class DCubed:
         """Add to the rollouts charged (rounded: fractional screening charges must not drift past a budget)."""
         self._evaluations = round(self._evaluations + rollouts, 9)
 
+    def _follow_best_prior(self):
+        """follow_best_prior: the rest of the round is carried by the LDM that drew the best latents so far."""
+        if self.cfg.follow_best_prior:
+            self._ldm = self.second_ldm if self._best_from_second else self.skills.ldm
+
     def _renoised_best(self, i):
         """Samples of q(z_i | z_best), as many as a later evaluation takes: the lowest-cost latents evaluated so
-        far, re-noised to step i."""
-        abar = self.skills.ldm.alphas_cumprod[i]
-        return self._couple(abar.sqrt() * self._best[0] + (1 - abar).sqrt() * self._noise(self.cfg.later_batch()))
+        far, re-noised to step i (in the units of the LDM that carries them down)."""
+        abar, noise = self._ldm.alphas_cumprod[i], self._noise(self.cfg.later_batch())
+        if self._ldm is self.skills.ldm:
+            return self._couple(abar.sqrt() * self._best[0] + (1 - abar).sqrt() * noise)
+        own = self._ldm.to_own(self._best[0])
+        return self._couple(self._ldm.to_frame(abar.sqrt() * own + (1 - abar).sqrt() * noise))
 
     def _strided(self, progress, should_stop) -> bool:
         """The old sampler: K Gaussian jumps between K of the N steps (kept for the ablation)."""
@@ -615,7 +638,7 @@ class DCubed:
             kept = self._screened(z, scored)
             z, scored = z[kept], None if scored is None else scored[kept]
         z_best = self._evaluate(z, scored)
-        mu, var, _ = self.skills.posterior(self._flat(z_best), i, self.cfg.clip_x0)
+        mu, var, _ = self._ldm.posterior(self._flat(z_best), i, self.cfg.clip_x0)
         mu = self._unflat(mu)
         if x0:  # the mean is scored (and may be returned) as its clean prediction too
             mu = self._clean(mu, i - 1)
@@ -625,10 +648,11 @@ class DCubed:
             self._consider_mean(mu)
         return mu, var[0].sqrt()
 
-    def _evaluate(self, z, scored=None):
+    def _evaluate(self, z, scored=None, from_second=None):
         """Roll out the B candidates -- their latents `scored` when given (score: x0), else z -- and a pending
         mean in the same batch, considered first, as it was predicted first; returns the best one's z
-        (1, hands, 15, Z). What is kept as the best evaluated is what was rolled out."""
+        (1, hands, 15, Z). What is kept as the best evaluated is what was rolled out; `from_second` says which
+        candidates the second LDM drew (default: all or none, as the LDM carrying them is)."""
         pending = self._pending_mean
         scored = z if scored is None else scored
         costs = self.problem.evaluate(self.actions(scored if pending is None else torch.cat([scored, pending])))
@@ -640,6 +664,7 @@ class DCubed:
         self._batch_best, self._current = float(costs[b]), float("nan")
         if costs[b] < self._best[1]:
             self._best = (scored[b][None].clone(), float(costs[b]))
+            self._best_from_second = bool(from_second[b]) if from_second is not None else self._carried_by_second()
         return z[b][None]
 
     def _settle_pending_mean(self, cost: float | None = None):
@@ -657,6 +682,7 @@ class DCubed:
         self._current = cost
         if cost < self._best[1]:
             self._best = (mu.clone(), cost)
+            self._best_from_second = self._carried_by_second()
         if cost < self._c_best or not self.cfg.select:
             self._mu_best, self._c_best = mu, cost
             return True
@@ -684,18 +710,19 @@ class DCubed:
         """n clean samples (n, hands, 15, Z) of the second LDM, a trajectory per hand, in the LDM's normalised
         units (each model normalises the VAE's latents by the statistics of its own play data)."""
         gen = torch.Generator(device=self.skills.device).manual_seed(seed)
-        z = self.second_ldm.sample(n * self.n_hands, gen, self.cfg.clip_x0)
-        z = self.skills.ldm.normalise(self.second_ldm.ldm.unnormalise(z))
-        return self._unflat(z)
+        return self._unflat(self.second_ldm.sample(n * self.n_hands, gen, self.cfg.clip_x0))
+
+    def _carried_by_second(self) -> bool:
+        return self._ldm is not self.skills.ldm
 
     def _clean(self, z, i):
         """The LDM's prediction of the clean latents of z at step i."""
-        return self._unflat(self.skills.ldm.predict_x0(self._flat(z), i, self.cfg.clip_x0))
+        return self._unflat(self._ldm.predict_x0(self._flat(z), i, self.cfg.clip_x0))
 
     def _ancestral(self, z, i, extra_gen=None):
         """One step of the LDM's ancestral sampling, z_i -> z_{i-1}, for every sample (the noise of samples
         beyond B from `extra_gen`, when given)."""
-        mu, var, _ = self.skills.posterior(self._flat(z), i, self.cfg.clip_x0)
+        mu, var, _ = self._ldm.posterior(self._flat(z), i, self.cfg.clip_x0)
         mu = self._unflat(mu)
         if i == 0:
             return self._couple(mu)

@@ -158,3 +158,33 @@ def load_second_ldm(path, skills: Skills, device=None) -> Skills:
                                    f"({skills.files[0] if skills.files else 'given'}); train it with --vae on that VAE")
     return Skills(skills.vae, ldm_from_checkpoint(data), skills.profile, (*skills.files[:1], Path(path))).to(
         device or skills.device)
+
+
+class ReframedLDM:
+    """A second LDM over the same VAE's latents, read in the first LDM's normalised units (`frame`). Each LDM
+    normalises the VAE's latents by its own play data's statistics, so the same latent has two coordinates:
+    z_frame = scale * z_own + shift, per latent dimension. posterior and predict_x0 take and return frame units
+    (the variance scaled per dimension), so a sampler working in the first LDM's units can step with this one."""
+
+    def __init__(self, ldm: LatentDiffusion, frame: LatentDiffusion):
+        self.ldm, self.alphas_cumprod = ldm, ldm.alphas_cumprod
+        self.scale = ldm.latent_std / frame.latent_std
+        self.shift = (ldm.latent_mean - frame.latent_mean) / frame.latent_std
+
+    def to_own(self, z: torch.Tensor) -> torch.Tensor:
+        return (z - self.shift) / self.scale
+
+    def to_frame(self, z: torch.Tensor) -> torch.Tensor:
+        return self.scale * z + self.shift
+
+    def predict_x0(self, z_i: torch.Tensor, i, clip: float | None = None) -> torch.Tensor:
+        return self.to_frame(self.ldm.predict_x0(self.to_own(z_i), i, clip))
+
+    def posterior(self, z_i: torch.Tensor, i, clip: float | None = None):
+        """(mean, variance (B, 1, Z), predicted z_0) of p(z_{i-1} | z_i), all in frame units."""
+        mean, var, x0 = self.ldm.posterior(self.to_own(z_i), i, clip)
+        return self.to_frame(mean), var * self.scale ** 2, self.to_frame(x0)
+
+    def sample(self, n: int, generator: torch.Generator | None = None, clip: float | None = None) -> torch.Tensor:
+        """Clean samples (n, 15, Z) of this LDM, in frame units."""
+        return self.to_frame(self.ldm.sample(n, generator, clip))
