@@ -156,8 +156,12 @@ def load_second_ldm(path, skills: Skills, device=None) -> Skills:
     if data.get("vae_hash") != ckpt.state_hash(skills.vae.state_dict()):
         raise ckpt.CheckpointError(f"{path} was trained on the latents of another VAE than the skills' "
                                    f"({skills.files[0] if skills.files else 'given'}); train it with --vae on that VAE")
-    return Skills(skills.vae, ldm_from_checkpoint(data), skills.profile, (*skills.files[:1], Path(path))).to(
-        device or skills.device)
+    ldm = ldm_from_checkpoint(data)
+    own, theirs = ldm.alphas_cumprod, skills.ldm.alphas_cumprod.cpu()
+    if own.shape != theirs.shape or not torch.allclose(own, theirs):
+        raise ckpt.CheckpointError(f"{path} has another noise schedule than the skills' LDM ({ldm.n_steps} steps "
+                                   f"against {skills.n_steps}); the sampler steps both through one schedule")
+    return Skills(skills.vae, ldm, skills.profile, (*skills.files[:1], Path(path))).to(device or skills.device)
 
 
 class ReframedLDM:
