@@ -586,7 +586,7 @@ class DCubed:
         """Samples of q(z_i | z_best), as many as a later evaluation takes: the lowest-cost latents evaluated so
         far, re-noised to step i (in the units of the LDM that carries them down)."""
         abar, noise = self._ldm.alphas_cumprod[i], self._noise(self.cfg.later_batch())
-        if self._ldm is self.skills.ldm:
+        if not self._carried_by_second():
             return self._couple(abar.sqrt() * self._best[0] + (1 - abar).sqrt() * noise)
         own = self._ldm.to_own(self._best[0])
         return self._couple(self._ldm.to_frame(abar.sqrt() * own + (1 - abar).sqrt() * noise))

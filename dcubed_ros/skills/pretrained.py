@@ -134,6 +134,14 @@ def load_vae(path, profile: str = "quick", device="cpu") -> SkillVAE:
     return vae_from_checkpoint(ckpt.load(path, "vae", profile=profile), device)
 
 
+def check_ldm_of_vae(ldm_data: dict, vae_state: dict, ldm_path, vae_path):
+    """Raise CheckpointError naming both files unless the LDM checkpoint's contents were trained on the latents of
+    the VAE whose state dict is given (the hash train.py records)."""
+    if ldm_data.get("vae_hash") != ckpt.state_hash(vae_state):
+        raise ckpt.CheckpointError(f"{ldm_path} was trained on the latents of another VAE than {vae_path}; "
+                                   f"retrain the LDM (dcubed train ldm --vae {vae_path}) or use its VAE")
+
+
 def load_skills(profile: str = "quick", directory=None, device="cpu") -> Skills:
     """Load <directory>/vae.pt and <directory>/ldm.pt (default: the package's shipped checkpoints of the
     profile). Raises CheckpointError naming the file when one is missing, corrupt, of another profile, or
@@ -142,9 +150,7 @@ def load_skills(profile: str = "quick", directory=None, device="cpu") -> Skills:
     vpath, lpath = directory / "vae.pt", directory / "ldm.pt"
     vdata = ckpt.load(vpath, "vae", profile=profile)
     ldata = ckpt.load(lpath, "ldm", profile=profile)
-    if ldata.get("vae_hash") != ckpt.state_hash(vdata["model"]):
-        raise ckpt.CheckpointError(f"{lpath} was trained on the latents of another VAE than {vpath}; "
-                                   "retrain the LDM (dcubed train ldm) or use its VAE")
+    check_ldm_of_vae(ldata, vdata["model"], lpath, vpath)
     return Skills(vae_from_checkpoint(vdata), ldm_from_checkpoint(ldata), profile, (vpath, lpath)).to(device)
 
 
@@ -153,9 +159,7 @@ def load_second_ldm(path, skills: Skills, device=None) -> Skills:
     sharing that VAE: what D-Cubed's first_second_ldm draws from. Raises CheckpointError naming the file when it
     is missing, corrupt, of another profile, or trained on another VAE's latents."""
     data = ckpt.load(path, "ldm", profile=skills.profile)
-    if data.get("vae_hash") != ckpt.state_hash(skills.vae.state_dict()):
-        raise ckpt.CheckpointError(f"{path} was trained on the latents of another VAE than the skills' "
-                                   f"({skills.files[0] if skills.files else 'given'}); train it with --vae on that VAE")
+    check_ldm_of_vae(data, skills.vae.state_dict(), path, skills.files[0] if skills.files else "the skills' VAE")
     ldm = ldm_from_checkpoint(data)
     own, theirs = ldm.alphas_cumprod, skills.ldm.alphas_cumprod.cpu()
     if own.shape != theirs.shape or not torch.allclose(own, theirs):
