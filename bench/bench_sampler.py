@@ -18,9 +18,9 @@ mirrored skill trajectory, DCubedConfig.coupled_hands) and `-rN` (the budget spl
 DCubedConfig.restarts) and `-refine` (with -rN: the rounds after the first refine the best so far, no first
 batch of their own, DCubedConfig.fresh_rounds false) and `-scr` (with -fill: the first batch screened on
 the profile's screening simulator, DCubedConfig.screen; `-scrN` keeps its N best, default 2) and `-every`
-(with -scr: every later evaluation screened too, DCubedConfig.screen_every), e.g.
-samples100-b7-fill-x0. Each prints one JSON
-line per run (and appends it to --out).
+(with -scr: every later evaluation screened too, DCubedConfig.screen_every) and `-clipN` (predicted x0
+clamped at N normalised units, DCubedConfig.clip_x0; clip0: not clamped), e.g. samples100-b7-fill-x0.
+Each prints one JSON line per run (and appends it to --out).
 """
 from __future__ import annotations
 
@@ -76,10 +76,12 @@ def variant(name: str, samples: int) -> dict:
             out["fresh_rounds"] = False
         elif extra.startswith("r") and extra[1:].isdigit():
             out["restarts"] = int(extra[1:])
+        elif extra.startswith("clip") and extra[4:].isdigit():
+            out["clip_x0"] = float(extra[4:]) or None  # clip0: predicted x0 not clamped
         elif extra.startswith("b") and extra[1:].isdigit():
             out["samples"] = int(extra[1:])
         else:
-            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, secN, follow, cpP, rN, refine, scrN or every)")
+            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, secN, follow, cpP, rN, refine, scrN, every or clipN)")
     return out
 
 

@@ -168,7 +168,7 @@ def test_the_first_evaluation_can_be_clean_samples():
     cfg = DCubedConfig(samples=3, eval_steps=3, seed=4, clip_x0=None, start="samples", restart_step=60)
     toy, mean_toy = CountingToy(3), CountingToy(1)
     res = DCubed(skills, toy, mean_toy, cfg).run()
-    np.testing.assert_allclose(toy.seen[0], plain_first(skills), atol=1e-5)
+    np.testing.assert_allclose(toy.seen[0], plain_first(skills, clip=None), atol=1e-5)
     assert [r.diffusion_step for r in res.history] == [0, 60, 0]
     assert res.evaluations == cfg.budget() == 3 * 3 + 1 == sum(len(a) for a in toy.seen + mean_toy.seen)
     assert res.cost <= min(np.abs(a).mean() for a in toy.seen[0])  # never worse than the best first sample
@@ -217,9 +217,11 @@ class LosingExtras(CountingToy):
         return costs
 
 
-def plain_first(skills):
-    """The first batch of seed 4, B = 3: three clean samples of the LDM."""
-    return skills.decode(skills.sample(3, torch.Generator().manual_seed(4))).numpy()
+def plain_first(skills, clip=DCubedConfig.clip_x0):
+    """The first batch of seed 4, B = 3: three clean samples of the LDM, x0 clipped as the run clips it
+    (DCubedConfig's 3 by default: 15% of the shipped LDM's samples reach past 3 somewhere, and an LDM trained on
+    command play, docs/skills.md, half of them)."""
+    return skills.decode(skills.sample(3, torch.Generator().manual_seed(4), clip)).numpy()
 
 
 def test_the_first_batch_can_mix_in_the_vae_prior():
