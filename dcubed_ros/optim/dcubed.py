@@ -42,8 +42,9 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   priors, and everything after it refines with the LDM, so the tasks its calm prior suits keep most of it.
   With `follow_best_prior` the refinement is carried by the LDM whose sample is the best so far instead: the
   two LDMs are one mixture prior, and a sample's later steps stay with the component it was drawn from.
-  (Measured with an LDM of command play: off; the command LDM in place of the LDM did better, docs/eval/README.md,
-  nineteenth part.)
+  (Measured with an LDM of command play: off; the command LDM in place of the LDM did better at 30 and was level
+  on the mean at 90, with Rope higher and Dumpling lower at both, docs/eval/README.md, nineteenth and twentieth
+  parts.)
 
 * `screen` (with start: samples; on in the quick profile, measured on all 36 cells at 30 and at 90:
   docs/eval/README.md, fourteenth and fifteenth parts) -- the first batch's clean samples are rolled out on the
