@@ -185,6 +185,7 @@ def test_fewer_candidates_than_environments_step_only_those(fresh):
     assert one.shape == (1, sim.N, 3) and np.abs(one[0] - state["x"][0]).max() > 1e-3  # the slab was pressed
     np.testing.assert_allclose(one[0], both[0], atol=1e-6)
     np.testing.assert_array_equal(sim.particles()[1], state["x"][1])  # env 1 was not stepped
+    np.testing.assert_array_equal(sim.get_state()["hand_q"][1], state["hand_q"][1])  # nor was its hand
     sim.set_state(state)
     np.testing.assert_allclose(sim.rollout(a), both, atol=1e-6)  # and the whole batch steps again
 
@@ -230,6 +231,26 @@ def test_hand_rig_action_layout_fixed_base_and_two_hands():
     R, t = dual.current_poses()
     rel_r, rel_l = t[0, :13] - right.position, t[0, 13:] - left.position
     np.testing.assert_allclose(rel_l, rel_r * np.array([1, -1, 1]), atol=1e-12)
+
+
+def test_hand_rig_steps_the_first_n_environments_alone():
+    """The batch simulator steps a few of its environments for most rollouts: the rig moves those hands as a
+    whole batch would and leaves the others where they are."""
+    right, left = HandPlacement("right", (0.3, 0.3, 0.5)), HandPlacement("left", (0.7, 0.3, 0.5))
+    full, part = (HandRig(3, [right, left], 2.0, False, 10, 0.0264, 0.01, 0.015) for _ in range(2))
+    a = np.random.default_rng(0).uniform(-1, 1, (3, full.action_dim))
+    R_full, t_full = full.step(a)
+    before = part.get_state()
+    R, t = part.step(a[:1])
+    assert R.shape == (11, 1, 26, 3, 3) and t.shape == (11, 1, 26, 3)
+    np.testing.assert_allclose(R[:, 0], R_full[:, 0], atol=1e-12)
+    np.testing.assert_allclose(t[:, 0], t_full[:, 0], atol=1e-12)
+    after = part.get_state()
+    for k in before:
+        np.testing.assert_allclose(after[k][0], full.get_state()[k][0], atol=1e-12)
+        np.testing.assert_array_equal(after[k][1:], before[k][1:])
+    with pytest.raises(ValueError, match="1 to 3 environments, got actions for 4"):
+        part.step(np.zeros((4, full.action_dim)))
 
 
 def test_jacobi_svd_matches_numpy(sim):

@@ -73,6 +73,24 @@ def _backend(q):
     return np
 
 
+def _joint_rotation(xp, angle):
+    """Rotation by `angle` about -z (== by -angle about z) as (..., 4, 4) transforms. numpy fills a zero array
+    (the plan's hot path: five times fewer calls than stacking rows); torch stacks, for autograd."""
+    c, s = xp.cos(angle), xp.sin(angle)
+    if xp is np:
+        rot = np.zeros(angle.shape + (4, 4))
+        rot[..., 0, 0], rot[..., 0, 1], rot[..., 1, 0], rot[..., 1, 1] = c, s, -s, c
+        rot[..., 2, 2] = rot[..., 3, 3] = 1.0
+        return rot
+    zero, one = xp.zeros_like(c), xp.ones_like(c)
+    return xp.stack([
+        xp.stack([c, s, zero, zero], -1),
+        xp.stack([-s, c, zero, zero], -1),
+        xp.stack([zero, zero, one, zero], -1),
+        xp.stack([zero, zero, zero, one], -1),
+    ], -2)
+
+
 def forward_kinematics(q, side: str = "right"):
     """Link poses (..., 17, 4, 4) in the palm frame for joint angles q (..., 16), sim convention.
 
@@ -91,16 +109,7 @@ def forward_kinematics(q, side: str = "right"):
     poses = {ROOT_LINK: eye}
     for j in JOINT_ORDER:
         parent, child, _, _ = JOINT_ORIGINS[j]
-        c, s = xp.cos(q[..., j]), xp.sin(q[..., j])
-        zero, one = xp.zeros_like(c), xp.ones_like(c)
-        # rotation by q about -z == rotation by -q about z
-        rot = xp.stack([
-            xp.stack([c, s, zero, zero], -1),
-            xp.stack([-s, c, zero, zero], -1),
-            xp.stack([zero, zero, one, zero], -1),
-            xp.stack([zero, zero, zero, one], -1),
-        ], -2)
-        poses[child] = poses[parent] @ const(ORIGINS[j]) @ rot
+        poses[child] = poses[parent] @ const(ORIGINS[j]) @ _joint_rotation(xp, q[..., j])
     out = xp.stack([poses[name] for name in LINK_NAMES], -3)
     if side == "left":
         m = np.eye(4)

@@ -75,27 +75,33 @@ class HandRig:
 
     # ------------------------------------------------------------------ motion
     def split(self, actions: np.ndarray):
-        """(B, action_dim) clipped actions -> joint deltas (B,H,16), translation (B,H,3), rotation (B,H,3)."""
-        a = actions.reshape(self.B, self.H, self.per_hand)
+        """(n, action_dim) clipped actions -> joint deltas (n,H,16), translation (n,H,3), rotation (n,H,3)."""
+        a = actions.reshape(len(actions), self.H, self.per_hand)
         dq = a[..., :JOINT_ACTIONS] * self.joint_delta
         if self.fixed_base:
-            zeros = np.zeros((self.B, self.H, 3))
+            zeros = np.zeros((len(actions), self.H, 3))
             return dq, zeros, zeros
         return dq, a[..., 16:19] * self.base_translation, a[..., 19:22] * self.base_rotation
 
     def step(self, actions: np.ndarray):
-        """Advance the hands by one env step; return primitive poses at the S + 1 substep boundaries.
-
-        Returns R (S+1, B, H*P, 3, 3) and t (S+1, B, H*P, 3) in the domain frame.
+        """Advance the hands of environments 0 .. n - 1 by one env step (actions (n, action_dim), n <= B; the
+        others keep their pose, as the simulator leaves them unstepped); return those n environments' primitive
+        poses at the S + 1 substep boundaries: R (S+1, n, H*P, 3, 3) and t (S+1, n, H*P, 3) in the domain frame.
+        (The batch simulator steps a few of its environments for most rollouts, a scoring rollout one: the
+        forward kinematics of the idle ones was a tenth of a plan's time on the two-hand tasks.)
         """
+        n = len(actions)
+        if not 1 <= n <= self.B:
+            raise ValueError(f"the hand rig steps 1 to {self.B} environments, got actions for {n}")
+        q, base_t, base_R = self.q[:n], self.base_t[:n], self.base_R[:n]
         dq, dt, daa = self.split(actions)
-        q1 = np.clip(self.q + dq, LOWER, UPPER)
+        q1 = np.clip(q + dq, LOWER, UPPER)
         frac = (np.arange(self.S + 1) / self.S)[:, None, None, None]  # (S+1, 1, 1, 1)
-        q_k = self.q[None] + frac * (q1 - self.q)[None]  # (S+1, B, H, 16)
-        t_k = self.base_t[None] + frac * dt[None]
-        R_k = axis_angle_to_matrix(frac * daa[None]) @ self.base_R[None]  # (S+1, B, H, 3, 3)
+        q_k = q[None] + frac * (q1 - q)[None]  # (S+1, n, H, 16)
+        t_k = base_t[None] + frac * dt[None]
+        R_k = axis_angle_to_matrix(frac * daa[None]) @ base_R[None]  # (S+1, n, H, 3, 3)
         R, t = self.primitive_world_poses(q_k, R_k, t_k)
-        self.q, self.base_t, self.base_R = q1, t_k[-1], R_k[-1]
+        self.q[:n], self.base_t[:n], self.base_R[:n] = q1, t_k[-1], R_k[-1]
         return R, t
 
     def current_poses(self):

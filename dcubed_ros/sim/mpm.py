@@ -151,11 +151,18 @@ class MPMBatch:
         self.prim_mu.from_numpy(np.broadcast_to(np.asarray(friction, np.float32), (self.P,)).copy())
 
     def set_primitive_poses(self, R: np.ndarray, t: np.ndarray):
-        """Poses for the S + 1 substep boundaries of the next env step: R (S+1, B, P, 3, 3), t (S+1, B, P, 3)."""
+        """Poses for the S + 1 substep boundaries of the next env step: R (S+1, n, P, 3, 3), t (S+1, n, P, 3) for
+        environments 0 .. n - 1 (n <= B; the other environments' poses are left as they were: a substep steps
+        the active environments alone)."""
         if self.n_primitives == 0:
             return
-        self.prim_R.from_numpy(np.ascontiguousarray(R, dtype=np.float32))
-        self.prim_t.from_numpy(np.ascontiguousarray(t, dtype=np.float32))
+        n = R.shape[1]
+        if getattr(self, "_pose_buffers", None) is None:  # float32 copies of the fields, the idle rows kept
+            self._pose_buffers = (self.prim_R.to_numpy(), self.prim_t.to_numpy())
+        buf_R, buf_t = self._pose_buffers
+        buf_R[:, :n], buf_t[:, :n] = R, t
+        self.prim_R.from_numpy(buf_R)
+        self.prim_t.from_numpy(buf_t)
 
     # ------------------------------------------------------------------ state
     def set_particles(self, x: np.ndarray):

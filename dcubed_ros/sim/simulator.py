@@ -146,21 +146,16 @@ class Simulator:
         """One env step of environments 0 .. n - 1 with actions (n, A), n <= B."""
         a = self.check_actions(actions)
         self._activate(len(a))
-        self._step(self._padded(a[:, 0]))
+        self._step(a[:, 0])
 
     def _activate(self, n: int):
-        """Step environments 0 .. n - 1 only (the MPM's cost follows n; the hand rig is cheap numpy and keeps B)."""
+        """Step environments 0 .. n - 1 only (the MPM's cost and the hand rig's follow n)."""
         if n != self._active:
             self.mpm.set_active(n)
             self._active = n
 
-    def _padded(self, a: np.ndarray) -> np.ndarray:
-        """One step's actions (n, A) padded with zeros (holding still) to the rig's B environments."""
-        if len(a) == self.B:
-            return a
-        return np.concatenate([a, np.zeros((self.B - len(a), a.shape[1]))])
-
     def _step(self, a: np.ndarray):
+        """One env step of the active environments with their actions (n, A)."""
         if self.hands.n_primitives:
             R, t = self.hands.step(a)
             self.mpm.set_primitive_poses(R, t)
@@ -179,7 +174,7 @@ class Simulator:
         self._activate(n)
         frames = []
         for i in range(a.shape[1]):
-            self._step(self._padded(a[:, i]))
+            self._step(a[:, i])
             if callback is not None:
                 callback(i, self)
             if record_every and ((i + 1) % record_every == 0 or i + 1 == a.shape[1]):
