@@ -12,7 +12,8 @@ for it), `-fill` (the rollouts K whole evaluations leave over go to the first ba
 steps > 0 roll out the candidates' predicted clean latents) and `-iidN` (N of the first batch are iid N(0, I)
 skill latents, the VAE's prior, instead of LDM samples) and `-secN` (N of the first batch are samples of
 --second-ldm, DCubedConfig.first_second_ldm; `-follow` with it: the refinement carried by the LDM whose
-sample is the best so far, DCubedConfig.follow_best_prior) and `-shareP` (with -fill: the first batch takes at least
+sample is the best so far, DCubedConfig.follow_best_prior; `-secrRR` the rounds R, R, ... draw their
+whole first batch from --second-ldm, DCubedConfig.second_ldm_rounds) and `-shareP` (with -fill: the first batch takes at least
 P% of the budget, K fewer evaluations) and `-cpP` (two-hand tasks: P% of every batch move both hands by one
 mirrored skill trajectory, DCubedConfig.coupled_hands) and `-rN` (the budget split into N rounds,
 DCubedConfig.restarts) and `-refine` (with -rN: the rounds after the first refine the best so far, no first
@@ -60,6 +61,8 @@ def variant(name: str, samples: int) -> dict:
             out["first_share"] = int(extra[5:]) / 100
         elif extra.startswith("iid") and extra[3:].isdigit():
             out["first_iid"] = int(extra[3:])
+        elif extra.startswith("secr") and extra[4:].isdigit():
+            out["second_ldm_rounds"] = tuple(int(c) for c in extra[4:])
         elif extra.startswith("sec") and extra[3:].isdigit():
             out["first_second_ldm"] = int(extra[3:])
         elif extra == "follow":
@@ -81,7 +84,7 @@ def variant(name: str, samples: int) -> dict:
         elif extra.startswith("b") and extra[1:].isdigit():
             out["samples"] = int(extra[1:])
         else:
-            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, secN, follow, cpP, rN, refine, scrN, every or clipN)")
+            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, secN, secrRR, follow, cpP, rN, refine, scrN, every or clipN)")
     return out
 
 

@@ -152,6 +152,9 @@ class DCubedConfig:
     # start: samples -- of the first evaluation's candidates, this many (the last ones before the iid ones) are
     # samples of the second LDM (DCubed's second_ldm: the same VAE, other play), in the LDM's normalised units
     first_second_ldm: int = 0
+    # start: samples, with rounds -- the rounds (0-based) whose whole first batch the second LDM draws (the
+    # others' first batches follow first_second_ldm): each prior gets whole first batches of its own
+    second_ldm_rounds: tuple = ()
     # with first_second_ldm -- each round's evaluations after its first are carried by the LDM that drew the lowest-
     # cost latents so far (the second LDM's, or the LDM's), not always by the LDM
     follow_best_prior: bool = False
@@ -213,8 +216,14 @@ class DCubedConfig:
             raise ValueError("dcubed: first_second_ldm is part of the first batch of start: samples")
         if self.first_second_ldm < 0:
             raise ValueError(f"dcubed: first_second_ldm must be >= 0 (got {self.first_second_ldm})")
-        if self.follow_best_prior and not self.first_second_ldm:
-            raise ValueError("dcubed: follow_best_prior chooses between the LDM and a second one (first_second_ldm)")
+        if self.second_ldm_rounds and self.start != "samples":
+            raise ValueError("dcubed: second_ldm_rounds are first batches of start: samples")
+        self.second_ldm_rounds = tuple(int(r) for r in self.second_ldm_rounds)
+        if any(r < 0 for r in self.second_ldm_rounds):
+            raise ValueError(f"dcubed: second_ldm_rounds are round numbers >= 0 (got {self.second_ldm_rounds})")
+        if self.follow_best_prior and not self.uses_second_ldm():
+            raise ValueError("dcubed: follow_best_prior chooses between the LDM and a second one (first_second_ldm "
+                             "or second_ldm_rounds)")
         if self.schedule == "strided" and self.start != "noise":
             raise ValueError("dcubed: the strided schedule starts from noise (start: noise)")
         if not 0.0 <= self.first_share < 1.0 or (self.first_share and not self.fill_budget):
@@ -304,9 +313,14 @@ class DCubedConfig:
         """The first batch's iid prior latents: first_iid, at most the whole first batch."""
         return min(self.first_iid, self.first_drawn())
 
-    def first_second_ldm_count(self) -> int:
-        """The first batch's samples of the second LDM: first_second_ldm, at most what the iid ones leave."""
-        return min(self.first_second_ldm, self.first_drawn() - self.first_iid_count())
+    def first_second_ldm_count(self, r: int = 0) -> int:
+        """Round r's first batch's samples of the second LDM: all that the iid ones leave in second_ldm_rounds,
+        else first_second_ldm, at most that."""
+        left = self.first_drawn() - self.first_iid_count()
+        return left if r in self.second_ldm_rounds else min(self.first_second_ldm, left)
+
+    def uses_second_ldm(self) -> bool:
+        return bool(self.first_second_ldm or self.second_ldm_rounds)
 
     def steps_for_budget(self, budget: int) -> int:
         """The most evaluations whose rollouts fit the budget (at least 1)."""
@@ -432,8 +446,9 @@ class DCubed:
         self.screen_problem = screen_problem
         if self.cfg.guidance_scale > 0 and grad_problem is None:
             raise ValueError("gradient guidance (guidance_scale > 0) needs a differentiable problem")
-        if self.cfg.first_second_ldm and second_ldm is None:
-            raise ValueError("first_second_ldm > 0 draws from a second LDM; none was given (second_ldm)")
+        if self.cfg.uses_second_ldm() and second_ldm is None:
+            raise ValueError("first_second_ldm > 0 or second_ldm_rounds draw from a second LDM; none was given "
+                             "(second_ldm)")
         screened = self.cfg.screen_envs()
         if screened and (screen_problem is None or screen_problem.n_envs < screened):
             raise ValueError(f"screening {screened} candidates needs a screening problem of as many "
@@ -525,7 +540,7 @@ class DCubed:
                 z = self._couple(torch.cat([z, self._noise(extra, extra_gen)]))
             for i in range(top, -1, -1):
                 z = self._ancestral(z, i, extra_gen)
-            n_iid, n_second = cfg.first_iid_count(), cfg.first_second_ldm_count()
+            n_iid, n_second = cfg.first_iid_count(), cfg.first_second_ldm_count(self._restart)
             from_second = torch.zeros(len(z), dtype=torch.bool)
             if n_second:  # the n_second before the iid ones are the second LDM's (a generator of their own)
                 end = len(z) - n_iid
