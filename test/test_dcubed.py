@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from dcubed_ros.optim.dcubed import IID_STREAM, RESTART_STREAM, SECOND_LDM_STREAM, DCubed, DCubedConfig, evaluation_steps, stream_seed, strided_schedule
+from dcubed_ros.optim.dcubed import IID_STREAM, RESTART_STREAM, SECOND_LDM_STREAM, DCubed, DCubedConfig, evaluation_steps, round_seed, stream_seed, strided_schedule
 from dcubed_ros.optim.problem import Problem
 from dcubed_ros.skills import checkpoint as ckpt
 from dcubed_ros.skills.pretrained import ReframedLDM, load_second_ldm, load_skills, shipped_dir
@@ -274,6 +274,29 @@ def test_the_first_batch_can_draw_from_a_second_ldm_over_the_same_vae(tmp_path):
     ckpt.save(tmp_path / "ldm.pt", other)
     with pytest.raises(ckpt.CheckpointError, match="another VAE"):
         load_second_ldm(tmp_path / "ldm.pt", skills)
+
+
+def test_rounds_can_draw_their_whole_first_batch_from_a_second_ldm():
+    """second_ldm_rounds: in those rounds every first-batch candidate is the second LDM's (its own stream of the
+    round's seed); the other rounds draw what a run without it draws."""
+    skills = load_skills("quick")
+    second = load_second_ldm(shipped_dir("quick") / "ldm.pt", skills)
+    second.ldm.latent_mean += 0.5  # other statistics, so its samples differ from the LDM's
+    kw = dict(samples=3, seed=4, start="samples", fill_budget=True, restarts=2)
+    plain, mixed = CountingToy(5), CountingToy(5)
+    DCubed(skills, plain, None, DCubedConfig(**kw).fit_budget(24)).run()
+    cfg = DCubedConfig(**kw, second_ldm_rounds=(1,)).fit_budget(24)
+    res = DCubed(skills, mixed, None, cfg, second_ldm=second).run()
+    assert res.evaluations == 24 and [len(a) for a in mixed.seen] == [len(a) for a in plain.seen]
+    first = len(mixed.seen) // 2  # round 1's first evaluation
+    np.testing.assert_allclose(mixed.seen[0], plain.seen[0], atol=1e-6)  # round 0: the LDM's own first batch
+    z = second.sample(5, torch.Generator().manual_seed(stream_seed(round_seed(4, 1), SECOND_LDM_STREAM)), cfg.clip_x0)
+    np.testing.assert_allclose(mixed.seen[first], second.decode(z).numpy(), atol=1e-4)  # round 1: all the second's
+    assert cfg.first_second_ldm_count(0) == 0 and cfg.first_second_ldm_count(1) == 5
+    with pytest.raises(ValueError, match="second_ldm_rounds"):
+        DCubedConfig(second_ldm_rounds=(1,))  # the paper's start has no first batch of clean samples
+    with pytest.raises(ValueError, match="second LDM"):
+        DCubed(skills, CountingToy(5), None, cfg)
 
 
 class FavouredRange(CountingToy):
