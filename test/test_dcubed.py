@@ -276,9 +276,18 @@ def test_the_first_batch_can_draw_from_a_second_ldm_over_the_same_vae(tmp_path):
         load_second_ldm(tmp_path / "ldm.pt", skills)
 
 
+class RoundZeroFavoured(CountingToy):
+    """CountingToy whose first three evaluations (round 0 of a 12-rollout round) cost 10 less than any other."""
+
+    def evaluate(self, actions):
+        costs = super().evaluate(actions)
+        return costs - 10.0 if len(self.seen) <= 3 else costs
+
+
 def test_rounds_can_draw_their_whole_first_batch_from_a_second_ldm():
-    """second_ldm_rounds: in those rounds every first-batch candidate is the second LDM's (its own stream of the
-    round's seed); the other rounds draw what a run without it draws."""
+    """second_ldm_rounds: those rounds are the second LDM's own -- every first-batch candidate its sample (its own
+    stream of the round's seed), the refinement of the round's own best -- and the other rounds draw what a run
+    without it draws."""
     skills = load_skills("quick")
     second = load_second_ldm(shipped_dir("quick") / "ldm.pt", skills)
     second.ldm.latent_mean += 0.5  # other statistics, so its samples differ from the LDM's
@@ -293,6 +302,18 @@ def test_rounds_can_draw_their_whole_first_batch_from_a_second_ldm():
     z = second.sample(5, torch.Generator().manual_seed(stream_seed(round_seed(4, 1), SECOND_LDM_STREAM)), cfg.clip_x0)
     np.testing.assert_allclose(mixed.seen[first], second.decode(z).numpy(), atol=1e-4)  # round 1: all the second's
     assert cfg.first_second_ldm_count(0) == 0 and cfg.first_second_ldm_count(1) == 5
+    # the round refines its own best, not the pool's: round 0 is made far cheaper, yet round 1's refinement
+    # (re-noised to step 10: close to its centre) gathers round 1's best candidate, and round 0's best is returned
+    toy = RoundZeroFavoured(5)
+    cfg = DCubedConfig(**dict(kw, restart_step=10), second_ldm_rounds=(1,)).fit_budget(24)
+    res = DCubed(skills, toy, None, cfg, second_ldm=second).run()
+    own_best = toy.seen[first][np.argmin(toy.cost(toy.seen[first]))]
+    pool_best = np.concatenate(toy.seen[:first])[np.argmin(toy.costs(toy.seen[:first]))]
+    refined = toy.seen[first + 1]
+    assert np.abs(refined - own_best).mean() < 0.5 * np.abs(refined - pool_best).mean()
+    assert res.cost == pytest.approx(toy.costs(toy.seen[:first]).min() - 10.0)
+    best = [h.best_cost for h in res.history]
+    assert best == sorted(best, reverse=True)  # the best so far never goes back up in the record
     with pytest.raises(ValueError, match="second_ldm_rounds"):
         DCubedConfig(second_ldm_rounds=(1,))  # the paper's start has no first batch of clean samples
     with pytest.raises(ValueError, match="second LDM"):

@@ -152,8 +152,8 @@ class DCubedConfig:
     # start: samples -- of the first evaluation's candidates, this many (the last ones before the iid ones) are
     # samples of the second LDM (DCubed's second_ldm: the same VAE, other play), in the LDM's normalised units
     first_second_ldm: int = 0
-    # start: samples, with rounds -- the rounds (0-based) whose whole first batch the second LDM draws (the
-    # others' first batches follow first_second_ldm): each prior gets whole first batches of its own
+    # start: samples, with rounds -- the rounds (0-based) that are the second LDM's own: their whole first batch
+    # is its samples and they refine their own best (not the pool's), which joins the pool when the round ends
     second_ldm_rounds: tuple = ()
     # with first_second_ldm -- each round's evaluations after its first are carried by the LDM that drew the lowest-
     # cost latents so far (the second LDM's, or the LDM's), not always by the LDM
@@ -489,6 +489,7 @@ class DCubed:
         self._shape = (cfg.samples, self.n_hands, self.skills.n_latents, self.skills.latent_dim)
         self._best = (None, np.inf)  # the lowest-cost latents evaluated (sample or mean) and their cost
         self._best_from_second = False  # whether the second LDM drew them (or carried them down)
+        self._pooled_cost = np.inf  # in a second_ldm_rounds round: the cost of the pool's best, kept aside
         self._evaluations, self._gradient_rollouts = 0, 0
         self._history, self._start = [], time.perf_counter()
         walk = self._strided if cfg.schedule == "strided" else self._full
@@ -503,9 +504,16 @@ class DCubed:
             self._mu_best, self._c_best = None, np.inf
             self._pending_mean = None  # a mean whose rollout waits for the next batch (see _select)
             self._ldm = self.skills.ldm  # the LDM that carries the samples down (follow_best_prior may switch)
+            own = r in cfg.second_ldm_rounds  # the second LDM's own round: it refines its own best
+            pooled, self._pooled_cost = (self._best, self._best_from_second), self._best[1] if own else np.inf
+            if own:
+                self._best = (None, np.inf)
             cancelled = walk(progress, should_stop)
             if self._pending_mean is not None:  # cancelled with a mean not rolled out yet: roll it out alone
                 self._settle_pending_mean()
+            if own and pooled[0][1] <= self._best[1]:  # the pool's best stays the best
+                self._best, self._best_from_second = pooled
+            self._pooled_cost = np.inf
             if self._mu_best is not None and self._c_best < best_mean[1]:
                 best_mean = (self._mu_best, self._c_best)
             if cancelled:
@@ -595,7 +603,7 @@ class DCubed:
 
     def _follow_best_prior(self):
         """follow_best_prior: the rest of the round is carried by the LDM that drew the best latents so far."""
-        if self.cfg.follow_best_prior:
+        if self.cfg.follow_best_prior or self._restart in self.cfg.second_ldm_rounds:
             self._ldm = self.second_ldm if self._best_from_second else self.skills.ldm
 
     def _renoised_best(self, i):
@@ -709,6 +717,7 @@ class DCubed:
     def _report(self, k, i, total, progress):
         """Record evaluation k of a run of `total` (numbered on through the restarts)."""
         reported = self._best[1] if self.cfg.return_best_evaluated or self._mu_best is None else self._c_best
+        reported = min(reported, self._pooled_cost)  # in the second LDM's own round, the pool's best still counts
         later = sum(self.cfg.round_evaluations(r) for r in range(self._restart + 1, self.cfg.restarts))
         k, total = k + self._round_offset, self._round_offset + total + later
         record = StepRecord(k, int(i), self._evaluations, reported, self._current, self._batch_best,
