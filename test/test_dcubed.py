@@ -320,6 +320,22 @@ def test_rounds_can_draw_their_whole_first_batch_from_a_second_ldm():
         DCubed(skills, CountingToy(5), None, cfg)
 
 
+def test_a_plan_loads_the_second_ldm_its_settings_name():
+    """optim.dcubed.second_ldm names the second LDM's checkpoint in the skills' folder; a config that draws from a
+    second LDM without naming one is refused with what to set."""
+    from dcubed_ros.optim.planning import second_ldm_of
+
+    skills = load_skills("quick")
+    assert second_ldm_of(DCubedConfig(start="samples"), skills) is None
+    cfg = DCubedConfig(start="samples", second_ldm_rounds=(1,), second_ldm="ldm.pt")
+    second = second_ldm_of(cfg, skills)
+    assert second.vae is skills.vae and second.files[-1] == shipped_dir("quick") / "ldm.pt"
+    with pytest.raises(ValueError, match="optim.dcubed.second_ldm"):
+        second_ldm_of(DCubedConfig(start="samples", second_ldm_rounds=(1,)), skills)
+    with pytest.raises(ckpt.CheckpointError, match="nothing.pt"):
+        second_ldm_of(DCubedConfig(start="samples", first_second_ldm=2, second_ldm="nothing.pt"), skills)
+
+
 class FavouredRange(CountingToy):
     """CountingToy whose first batch's candidates outside [lo, hi) cost more than any other."""
 

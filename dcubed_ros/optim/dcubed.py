@@ -45,6 +45,12 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   (Measured with an LDM of command play: off; the command LDM in place of the LDM did better at 30 and was level
   on the mean at 90, with Rope higher and Dumpling lower at both, docs/eval/README.md, nineteenth and twentieth
   parts.)
+* `second_ldm_rounds` (with rounds; needs a `second_ldm`) -- those rounds are the second LDM's own: their whole
+  first batch is its samples, their refinement re-noises the round's own best and is carried by the second LDM,
+  and that best joins the pool when the round ends; the other rounds go on as without (with follow_best_prior,
+  carried by the LDM of the pool's best). A second LDM's round that refined the pool's best instead never took
+  over at 90 (its first batch alone does not beat a refined best); its own round keeps the Dumpling the calm
+  LDM refines and gains on Rope (docs/eval/README.md, twenty-first part).
 
 * `screen` (with start: samples; on in the quick profile, measured on all 36 cells at 30 and at 90:
   docs/eval/README.md, fourteenth and fifteenth parts) -- the first batch's clean samples are rolled out on the
@@ -155,6 +161,9 @@ class DCubedConfig:
     # start: samples, with rounds -- the rounds (0-based) that are the second LDM's own: their whole first batch
     # is its samples and they refine their own best (not the pool's), which joins the pool when the round ends
     second_ldm_rounds: tuple = ()
+    # the second LDM's checkpoint for plans (`dcubed plan`, the planner node, `dcubed eval`): a file in the skills'
+    # folder (or a path); what first_second_ldm and second_ldm_rounds draw from
+    second_ldm: str = ""
     # with first_second_ldm -- each round's evaluations after its first are carried by the LDM that drew the lowest-
     # cost latents so far (the second LDM's, or the LDM's), not always by the LDM
     follow_best_prior: bool = False

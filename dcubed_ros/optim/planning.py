@@ -324,6 +324,22 @@ def baseline_batch(cfg) -> int:
     return cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples
 
 
+def second_ldm_of(cfg, skills):
+    """The second LDM a D-Cubed config draws from (first_second_ldm, second_ldm_rounds), loaded from its
+    `second_ldm` file in the skills' folder; None where it draws from none."""
+    from ..skills.pretrained import load_second_ldm
+
+    if not cfg.uses_second_ldm():
+        return None
+    if not cfg.second_ldm:
+        raise ValueError("dcubed: first_second_ldm and second_ldm_rounds draw from a second LDM; set "
+                         "optim.dcubed.second_ldm (config/profiles.yaml) to its checkpoint in the skills' folder")
+    path = Path(cfg.second_ldm)
+    if not path.is_absolute() and skills.files:
+        path = Path(skills.files[0]).parent / path
+    return load_second_ldm(path, skills)
+
+
 def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) -> Plan:
     """Run the optimisation of `req`. `progress(record)` after every step; `should_stop()` cancels."""
     from ..skills.pretrained import load_skills
@@ -347,6 +363,7 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
         skills = load_raw_actions(req.profile)  # the ablation's diffusion model over raw actions
     elif needs_skills:
         skills = skills or load_skills(req.profile)
+    second_ldm = second_ldm_of(cfg, skills) if req.method in DCUBED_VARIANTS else None
     start = time.perf_counter()
     problem_cls = DifferentiableProblem if differentiable else Problem
     base, goal = req.base or "free", resolve_goal(req)
@@ -364,7 +381,8 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
             if cfg.screen_envs():
                 screen_problem = Problem(req.task, req.goal_index, req.profile, n_envs=cfg.screen_envs(),
                                          arch=req.arch, base=base, goal=goal, screen=True)
-            result = DCubed(skills, problem, None, cfg, grad_problem, screen_problem).run(progress, should_stop)
+            result = DCubed(skills, problem, None, cfg, grad_problem, screen_problem, second_ldm).run(progress,
+                                                                                                   should_stop)
         else:
             kwargs = {}
             if getattr(cfg, "screened_count", lambda: 0)():  # the baselines that screen as D-Cubed does
