@@ -383,6 +383,34 @@ def test_a_baseline_in_rounds_returns_the_best_of_its_independent_runs(method, s
     assert one.cost == alone[0].cost and len(one.history) == 6
 
 
+@pytest.mark.parametrize("method", ["skill_mppi", "diffusion_es"])
+def test_a_baselines_second_ldm_rounds_run_with_the_second_ldms_skills(method, skills, skill_target):
+    """second_ldm_rounds: those rounds are the method's own run with a second LDM's skills (its prior, its
+    normalised units), the others as without; without the second skills the config is refused."""
+    from dcubed_ros.skills.pretrained import load_second_ldm, shipped_dir
+
+    second = load_second_ldm(shipped_dir("quick") / "ldm.pt", skills)
+    second.ldm.latent_mean += 0.5  # other statistics: another prior in the VAE's latent space
+    second.ldm.latent_std *= 1.5
+    cfg_cls, cls, _ = BASELINES[method]
+    extra = {"init_steps": 4} if method == "diffusion_es" else {}
+    alone = [cls(ToyProblem(skill_target, n_envs=5), cfg_cls(samples=5, budget=30, seed=round_seed(4, r), **extra),
+                 skills=sk).run() for r, sk in enumerate((skills, second))]
+    mixed = [cls(ToyProblem(skill_target, n_envs=5), cfg_cls(samples=5, budget=30, seed=round_seed(4, 1), **extra),
+                 skills=skills).run()]
+    assert alone[1].cost != mixed[0].cost  # the second skills make another run
+    cfg = cfg_cls(samples=5, budget=60, seed=4, run_budget=30, second_ldm_rounds=(1,), **extra)
+    make = lambda c, sk=skills: cls(ToyProblem(skill_target, n_envs=5), c, skills=sk)
+    res = run_in_rounds(make, cfg, second_skills=second)
+    best = min(alone, key=lambda a: a.cost)
+    assert res.cost == best.cost and np.array_equal(res.actions, best.actions)
+    n0 = len(alone[0].history)  # round 1's records are the second skills' run's, batch for batch
+    assert [h.batch_best for h in res.history[n0:]] == [h.batch_best for h in alone[1].history]
+    assert [h.batch_best for h in res.history[:n0]] == [h.batch_best for h in alone[0].history]
+    with pytest.raises(ValueError, match="second_ldm_rounds"):
+        run_in_rounds(make, cfg)
+
+
 def test_a_cancelled_run_in_rounds_stops_in_its_round():
     prob = ToyProblem(np.full((150, 16), 0.3), n_envs=5)
     res = run_in_rounds(lambda c: MPPI(prob, c), MPPIConfig(samples=5, budget=60, run_budget=20),

@@ -324,16 +324,17 @@ def baseline_batch(cfg) -> int:
     return cfg.batch_size() if hasattr(cfg, "batch_size") else cfg.samples
 
 
-def second_ldm_of(cfg, skills):
-    """The second LDM a D-Cubed config draws from (first_second_ldm, second_ldm_rounds), loaded from its
-    `second_ldm` file in the skills' folder; None where it draws from none."""
+def second_ldm_of(cfg, skills, method: str = "dcubed"):
+    """The second LDM (as Skills over the same VAE) a config draws from -- D-Cubed's first_second_ldm and
+    second_ldm_rounds, a baseline's second_ldm_rounds -- loaded from its `second_ldm` file in the skills'
+    folder; None where it draws from none."""
     from ..skills.pretrained import load_second_ldm
 
-    if not cfg.uses_second_ldm():
+    if not (getattr(cfg, "first_second_ldm", 0) or getattr(cfg, "second_ldm_rounds", ())):
         return None
     if not cfg.second_ldm:
-        raise ValueError("dcubed: first_second_ldm and second_ldm_rounds draw from a second LDM; set "
-                         "optim.dcubed.second_ldm (config/profiles.yaml) to its checkpoint in the skills' folder")
+        raise ValueError(f"{method}: first_second_ldm and second_ldm_rounds draw from a second LDM; set "
+                         f"optim.{method}.second_ldm (config/profiles.yaml) to its checkpoint in the skills' folder")
     path = Path(cfg.second_ldm)
     if not path.is_absolute() and skills.files:
         path = Path(skills.files[0]).parent / path
@@ -363,7 +364,7 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
         skills = load_raw_actions(req.profile)  # the ablation's diffusion model over raw actions
     elif needs_skills:
         skills = skills or load_skills(req.profile)
-    second_ldm = second_ldm_of(cfg, skills) if req.method in DCUBED_VARIANTS else None
+    second_ldm = second_ldm_of(cfg, skills, req.method) if skills is not None else None
     start = time.perf_counter()
     problem_cls = DifferentiableProblem if differentiable else Problem
     base, goal = req.base or "free", resolve_goal(req)
@@ -389,8 +390,8 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
                 kwargs["screen_problem"] = screen_problem = Problem(
                     req.task, req.goal_index, req.profile, n_envs=cfg.screened_count(), arch=req.arch, base=base,
                     goal=goal, screen=True)
-            result = run_in_rounds(lambda c: opt_cls(problem, c, skills=skills, **kwargs), cfg, progress,
-                                   should_stop)
+            result = run_in_rounds(lambda c, sk=skills: opt_cls(problem, c, skills=sk, **kwargs), cfg, progress,
+                                   should_stop, second_ldm)
         final = score_problem.rollout(result.actions[None])[0]
         d0 = score_problem.d0
         dT = float(score_problem.metric(final))

@@ -29,10 +29,11 @@ import torch
 from ..dcubed import strided_schedule
 from ..latents import coupled_indices, latents_to_actions, mirrors_second_hand
 from .base import Budget, ScreenSettings, check_screen_problem, softmin_weights
+from .rounds import SecondPriorRounds
 
 
 @dataclass
-class DiffusionESConfig(ScreenSettings):
+class DiffusionESConfig(ScreenSettings, SecondPriorRounds):
     samples: int = 8  # population P (one batched rollout per generation)
     init_steps: int = 20  # reverse steps of the initial full diffusion (strided)
     max_truncation: int = 10  # diffusion steps renoised/denoised in the first generation ...

@@ -8,15 +8,26 @@ a seed of its own, and the lowest in-loop cost of all rounds returned. Round 0 i
 at that smaller budget; round r > 0 takes the seed D-Cubed's round r takes (round_seed).
 
 A config takes part through a `run_budget` field (0: one run, as before); rounds_of() says how many it makes.
+With SecondPriorRounds' fields, the rounds it names run with a second LDM's skills instead (D-Cubed's
+second_ldm_rounds, given the baselines that read the LDM alike).
 """
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..dcubed import Result, restarts_for, round_seed
+
+
+@dataclass
+class SecondPriorRounds:
+    """A baseline config's rounds (0-based) that run with a second LDM's skills -- the same VAE, the second LDM's
+    prior and normalised units -- and that LDM's checkpoint in the skills' folder (planning.second_ldm_of)."""
+
+    second_ldm_rounds: tuple = ()
+    second_ldm: str = ""
 
 
 def rounds_of(cfg) -> int:
@@ -27,13 +38,20 @@ def rounds_of(cfg) -> int:
     return restarts_for(cfg.budget, run_budget) if run_budget else 1
 
 
-def run_in_rounds(make, cfg, progress=None, should_stop=None) -> Result:
-    """Run `make(cfg).run(...)` in rounds_of(cfg) rounds and return the best. The records go on through the
-    rounds as one run's would: steps and rollouts counted from the start, the best cost the best of all
-    rounds so far, total_steps that of all rounds; `should_stop()` ends the run after the current iteration."""
-    n = rounds_of(cfg)
+def run_in_rounds(make, cfg, progress=None, should_stop=None, second_skills=None) -> Result:
+    """Run `make(cfg).run(...)` in rounds_of(cfg) rounds and return the best; the cfg's second_ldm_rounds are
+    `make(cfg, second_skills).run(...)`. The records go on through the rounds as one run's would: steps and
+    rollouts counted from the start, the best cost the best of all rounds so far, total_steps that of all
+    rounds; `should_stop()` ends the run after the current iteration."""
+    n, second_rounds = rounds_of(cfg), tuple(getattr(cfg, "second_ldm_rounds", ()))
+    if second_rounds and second_skills is None:
+        raise ValueError(f"{type(cfg).__name__}: second_ldm_rounds run with a second LDM's skills; none was given")
+
+    def made(c, r):
+        return make(c, second_skills) if r in second_rounds else make(c)
+
     if n == 1:
-        return make(cfg).run(progress, should_stop)
+        return made(cfg, 0).run(progress, should_stop)
     start, history = time.perf_counter(), []
     best: Result | None = None
     spent, gradient_rollouts, cancelled = 0.0, 0, False
@@ -52,7 +70,7 @@ def run_in_rounds(make, cfg, progress=None, should_stop=None) -> Result:
             if progress is not None:
                 progress(rec)
 
-        res = make(replace(cfg, budget=cfg.budget // n, seed=round_seed(cfg.seed, r), run_budget=0)).run(
+        res = made(replace(cfg, budget=cfg.budget // n, seed=round_seed(cfg.seed, r), run_budget=0), r).run(
             on_record, should_stop)
         spent += res.evaluations
         gradient_rollouts += res.gradient_rollouts

@@ -16,10 +16,11 @@ import torch
 from ..latents import latents_to_actions
 from .base import ScreenSettings
 from .mppi import MPPI
+from .rounds import SecondPriorRounds
 
 
 @dataclass
-class SkillMPPIConfig(ScreenSettings):
+class SkillMPPIConfig(ScreenSettings, SecondPriorRounds):
     samples: int = 30
     horizon: int = 15  # skills (15 x 10 = 150 env steps)
     noise_sigma: float = 1.0  # in normalised latent units
