@@ -50,7 +50,8 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   and that best joins the pool when the round ends; the other rounds go on as without (with follow_best_prior,
   carried by the LDM of the pool's best). A second LDM's round that refined the pool's best instead never took
   over at 90 (its first batch alone does not beat a refined best); its own round keeps the Dumpling the calm
-  LDM refines and gains on Rope (docs/eval/README.md, twenty-first part).
+  LDM refines and gains on Rope, but loses Bun, whose squeeze the calm LDM finds only in its third round's
+  refinement (measured with the command LDM: off, docs/eval/README.md, twenty-first part).
 
 * `screen` (with start: samples; on in the quick profile, measured on all 36 cells at 30 and at 90:
   docs/eval/README.md, fourteenth and fifteenth parts) -- the first batch's clean samples are rolled out on the
