@@ -330,7 +330,7 @@ def second_ldm_of(cfg, skills, method: str = "dcubed"):
     folder; None where it draws from none."""
     from ..skills.pretrained import load_second_ldm
 
-    if not (getattr(cfg, "first_second_ldm", 0) or getattr(cfg, "second_ldm_rounds", ())):
+    if not getattr(cfg, "uses_second_ldm", lambda: False)():  # DCubedConfig's, rounds.SecondPriorRounds'
         return None
     if not cfg.second_ldm:
         raise ValueError(f"{method}: first_second_ldm and second_ldm_rounds draw from a second LDM; set "

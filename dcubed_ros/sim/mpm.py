@@ -105,6 +105,10 @@ class MPMBatch:
         self.prim_R = ti.Matrix.field(3, 3, ti.f32)
         self.prim_t = ti.Vector.field(3, ti.f32)
         fb.dense(ti.ijk, (self.S + 1, B, P)).place(self.prim_R, self.prim_t)
+        # their float32 copies on the host: set_primitive_poses writes the active environments' rows, the idle ones
+        # are kept as they were
+        self._pose_R = np.zeros((self.S + 1, B, P, 3, 3), np.float32)
+        self._pose_t = np.zeros((self.S + 1, B, P, 3), np.float32)
         self._tree = fb.finalize()
         self.set_active(n_envs)
         self.set_gravity(np.asarray(gravity, dtype=np.float32) * gravity_scale)
@@ -157,12 +161,9 @@ class MPMBatch:
         if self.n_primitives == 0:
             return
         n = R.shape[1]
-        if getattr(self, "_pose_buffers", None) is None:  # float32 copies of the fields, the idle rows kept
-            self._pose_buffers = (self.prim_R.to_numpy(), self.prim_t.to_numpy())
-        buf_R, buf_t = self._pose_buffers
-        buf_R[:, :n], buf_t[:, :n] = R, t
-        self.prim_R.from_numpy(buf_R)
-        self.prim_t.from_numpy(buf_t)
+        self._pose_R[:, :n], self._pose_t[:, :n] = R, t
+        self.prim_R.from_numpy(self._pose_R)
+        self.prim_t.from_numpy(self._pose_t)
 
     # ------------------------------------------------------------------ state
     def set_particles(self, x: np.ndarray):

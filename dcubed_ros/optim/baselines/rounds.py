@@ -29,6 +29,9 @@ class SecondPriorRounds:
     second_ldm_rounds: tuple = ()
     second_ldm: str = ""
 
+    def uses_second_ldm(self) -> bool:
+        return bool(self.second_ldm_rounds)
+
 
 def rounds_of(cfg) -> int:
     """How many rounds a baseline's config spends its budget in (1 without a run_budget)."""
