@@ -28,6 +28,9 @@ common:
     latent_dim: 16
     kl_weight: 1.0e-3          # beta on KL(q(z|a) || N(0, I)); the reconstruction term is the summed squared
                                # error of the H x 22 chunk (a unit-variance Gaussian NLL up to a factor 2)
+    output_scale: 1.0          # s: the decoder outputs s * tanh, clamped to [-1, 1] when decoding, so held full-limit
+                               # commands are reachable; 1.2 measured on command play, level on coverage, not
+                               # shipped (docs/skills.md)
   ldm:
     diffusion_steps: 200
     cosine_s: 0.008

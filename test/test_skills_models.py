@@ -53,6 +53,23 @@ def test_decoded_actions_stay_in_bounds(skills):
     assert a.abs().max() <= 1.0
 
 
+def test_a_scaled_decoder_reaches_the_action_limit_and_still_learns_past_it():
+    """output_scale s > 1: decoded actions reach exactly +-1 at a finite pre-activation and never leave [-1, 1];
+    training fits the unclamped s * tanh, so an output beyond the limit is still pulled back to a target inside."""
+    from dcubed_ros.skills.vae import SkillVAE, VAEConfig
+
+    torch.manual_seed(0)
+    vae = SkillVAE(VAEConfig(hidden=16, layers=1, output_scale=1.2))
+    with torch.no_grad():
+        vae.dec_out.weight.zero_()
+        vae.dec_out.bias.fill_(2.0)  # tanh(2) = 0.964: s * tanh = 1.157, past the limit
+    a = vae.decode(torch.zeros(3, 16))
+    assert torch.equal(a, torch.ones_like(a))  # clamped to the limit exactly
+    target = torch.full((3, 10, 22), 0.5)
+    vae.loss(target)["loss"].backward()
+    assert (vae.dec_out.bias.grad > 0).all()  # a clamp would give no gradient here
+
+
 def test_denoiser_recovers_held_out_latents_at_small_noise(skills, play):
     z0, _ = trajectory_latents(skills.vae, play[2], 15, stride=10)
     z0 = skills.ldm.normalise(z0)

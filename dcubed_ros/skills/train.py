@@ -61,7 +61,8 @@ def build_vae(cfg: dict) -> SkillVAE:
     v = cfg["vae"]
     return SkillVAE(VAEConfig(action_dim=cfg["action_dim"], horizon=cfg["skill_horizon"], latent_dim=v["latent_dim"],
                               hidden=v["hidden"], layers=v["layers"], kl_weight=v["kl_weight"],
-                              displacement_weight=v.get("displacement_weight", 0.0)))
+                              displacement_weight=v.get("displacement_weight", 0.0),
+                              output_scale=v.get("output_scale", 1.0)))
 
 
 def build_ldm(cfg: dict, latent_dim: int) -> LatentDiffusion:

@@ -4,7 +4,10 @@ Encoder q(z | a^{t:t+H}): a linear embedding of each action, a stacked LSTM over
 last step's output a linear layer to the mean and log-variance of a diagonal Gaussian. Decoder
 p(a^{t:t+H} | z): z is embedded, added to a learned per-step embedding (so the decoder knows where in the
 chunk it is) and fed at every step to a second stacked LSTM; a linear layer and tanh give the H actions,
-so decoded actions always lie in [-1, 1] as the action contract demands. The paper's sizes are 4-layer
+so decoded actions always lie in [-1, 1] as the action contract demands. A tanh reaches the action limit only
+at an infinite pre-activation, so a decoder trained on held full-limit commands (the demonstrations' -1 for 16
+steps) stops short of them step after step; with `output_scale` s > 1 the output is s * tanh, trained as it is
+and clamped to [-1, 1] when decoding, so the limit is reached at tanh = 1 / s. The paper's sizes are 4-layer
 LSTMs of width 256 with H = 10 (profile `paper`); `quick` uses smaller ones.
 
 Loss (the negative ELBO, per chunk): sum over the H x 22 numbers of the squared error (a unit-variance
@@ -32,6 +35,7 @@ class VAEConfig:
     layers: int = 2
     kl_weight: float = 1e-3   # beta
     displacement_weight: float = 0.0  # w: weight of the running-sum (displacement) error, see the module doc
+    output_scale: float = 1.0  # s: the decoder's output is s * tanh (clamped to [-1, 1] when decoding), see the module doc
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -71,14 +75,21 @@ class SkillVAE(nn.Module):
         mu, logvar = self.enc_out(h[:, -1]).chunk(2, dim=-1)
         return mu, logvar.clamp(-12.0, 4.0)
 
-    def decode(self, z: torch.Tensor) -> torch.Tensor:
-        """(..., Z) -> actions (..., H, A) in [-1, 1]."""
+    def _decode_unclamped(self, z: torch.Tensor) -> torch.Tensor:
+        """(..., Z) -> s * tanh outputs (..., H, A): what training fits (a clamp would stop the gradient)."""
         lead = z.shape[:-1]
         z = z.reshape(-1, z.shape[-1])
         x = self.dec_in(z)[:, None, :] + self.dec_pos[None]
         h, _ = self.dec_lstm(x)
         a = torch.tanh(self.dec_out(h))
+        if self.cfg.output_scale != 1.0:
+            a = self.cfg.output_scale * a
         return a.reshape(*lead, self.cfg.horizon, self.cfg.action_dim)
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """(..., Z) -> actions (..., H, A) in [-1, 1]."""
+        a = self._decode_unclamped(z)
+        return a.clamp(-1.0, 1.0) if self.cfg.output_scale > 1.0 else a
 
     def decode_trajectory(self, z: torch.Tensor) -> torch.Tensor:
         """Skill trajectories (B, T/H, Z) -> action trajectories (B, T, A)."""
@@ -91,13 +102,13 @@ class SkillVAE(nn.Module):
         mu, _ = self.encode(actions.reshape(B * (T // self.cfg.horizon), self.cfg.horizon, A))
         return mu.reshape(B, T // self.cfg.horizon, -1)
 
-    def forward(self, actions: torch.Tensor, sample: bool = True):
+    def forward(self, actions: torch.Tensor, sample: bool = True, clamp: bool = True):
         mu, logvar = self.encode(actions)
         z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if sample else mu
-        return self.decode(z), mu, logvar
+        return (self.decode(z) if clamp else self._decode_unclamped(z)), mu, logvar
 
     def loss(self, actions: torch.Tensor) -> dict:
-        recon, mu, logvar = self(actions)
+        recon, mu, logvar = self(actions, clamp=False)
         err = recon - actions
         rec = (err ** 2).sum(dim=(1, 2)).mean()
         kl = 0.5 * (mu ** 2 + logvar.exp() - 1.0 - logvar).sum(dim=1).mean()
