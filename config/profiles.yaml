@@ -60,6 +60,12 @@ quick:
                                #   refining the best of all rounds so far (a deviation, measured at 90 on all six tasks:
                                #   +0.028 [+0.002, +0.055] a run, Bun +0.084; docs/eval/README.md, eighth part).
                                #   fresh_rounds: false (later rounds only refine) measured worse on Dumpling (tenth part)
+      second_ldm: ldm_command.pt  # a second LDM over the same VAE, trained on command play (held, vigorous commands;
+                               #   checkpoints/quick/COMMANDS.md): in every round of a budget in rounds (60 and more)
+      first_second_ldm: 10     #   10 of the 31 screened first-batch candidates are its samples, and the round's
+      follow_best_prior: true  #   refinement is carried by the LDM that drew the best so far (a deviation, measured at
+      second_ldm_in_rounds: true  # 90 on all 36 cells: Rope +0.124, the others level; at 30 it lost Rope 0.289 ->
+                               #   0.250, so one round draws from the LDM alone: docs/eval/README.md, 22nd part)
     # baselines get D-Cubed's budget (rollouts); each spends it in whole batches of `samples`
     mppi:
       samples: 30              # the paper's MPPI: 30 samples, a 15-step window receding over the 150 steps

@@ -411,6 +411,50 @@ def test_a_baselines_second_ldm_rounds_run_with_the_second_ldms_skills(method, s
         run_in_rounds(make, cfg)
 
 
+class RecordingToy(ToyProblem):
+    """ToyProblem that keeps every batch it rolls out."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.seen = []
+
+    def evaluate(self, actions):
+        self.seen.append(np.array(actions))
+        return super().evaluate(actions)
+
+
+def test_diffusion_es_draws_a_share_of_its_population_from_a_second_ldm_and_each_member_keeps_its_ldm(
+        skills, skill_target):
+    """first_second_ldm: the last members of the initial population are the second LDM's (read in the LDM's
+    units), the others the ones a run without them draws; every later member descended from one of them is
+    mutated by the second LDM, the others by the LDM. The second LDM here predicts one constant clean latent, so
+    its members decode to one known trajectory at every generation."""
+    from dcubed_ros.optim.baselines.diffusion_es import DiffusionES, DiffusionESConfig
+    from dcubed_ros.skills.pretrained import ReframedLDM, load_second_ldm, shipped_dir
+
+    second = load_second_ldm(shipped_dir("quick") / "ldm.pt", skills)
+    second.ldm.latent_mean += 0.5  # its own statistics: reading its members in the LDM's units must undo them
+    second.ldm.latent_std *= 1.5
+    second.ldm.predict_x0 = lambda z, i, clip=None: torch.full_like(z, 0.3)
+    own = torch.full((1, skills.n_latents, skills.latent_dim), 0.3)
+    theirs = latents_to_actions(skills, ReframedLDM(second.ldm, skills.ldm).to_frame(own)[:, None], True)[0]
+    kw = dict(samples=5, budget=30, seed=4, init_steps=4, temperature=1.0)
+    plain, mixed = RecordingToy(skill_target, n_envs=5), RecordingToy(skill_target, n_envs=5)
+    DiffusionES(plain, DiffusionESConfig(**kw), skills=skills).run()
+    res = DiffusionES(mixed, DiffusionESConfig(**kw, first_second_ldm=2), skills=skills, second_ldm=second).run()
+    assert res.evaluations == 30 and len(mixed.seen) == 6
+    np.testing.assert_allclose(mixed.seen[0][:3], plain.seen[0][:3], atol=1e-6)  # the LDM's members as without
+    is_theirs = [np.abs(batch - theirs).max(axis=(1, 2)) < 1e-5 for batch in mixed.seen]
+    assert list(is_theirs[0]) == [False, False, False, True, True]
+    later = np.concatenate(is_theirs[1:])
+    assert later.any() and not later.all()  # both LDMs' lines live on, and each keeps its own LDM's mutations
+    assert not any(np.abs(b - theirs).max(axis=(1, 2)).min() < 1e-5 for b in plain.seen)
+    with pytest.raises(ValueError, match="second LDM"):
+        DiffusionES(RecordingToy(skill_target, n_envs=5), DiffusionESConfig(**kw, first_second_ldm=2), skills=skills)
+    with pytest.raises(ValueError, match="choose one"):
+        DiffusionESConfig(first_second_ldm=2, second_ldm_rounds=(1,))
+
+
 def test_a_cancelled_run_in_rounds_stops_in_its_round():
     prob = ToyProblem(np.full((150, 16), 0.3), n_envs=5)
     res = run_in_rounds(lambda c: MPPI(prob, c), MPPIConfig(samples=5, budget=60, run_budget=20),

@@ -320,6 +320,41 @@ def test_rounds_can_draw_their_whole_first_batch_from_a_second_ldm():
         DCubed(skills, CountingToy(5), None, cfg)
 
 
+def test_a_second_ldm_kept_for_rounds_draws_nothing_in_a_run_of_one_round(monkeypatch):
+    """second_ldm_in_rounds: a budget of one round runs exactly as without the second LDM (none is needed, and its
+    settings leave the rows' digest alone); a budget of rounds draws its share in every round."""
+    from dcubed_ros.optim import planning
+
+    skills = load_skills("quick")
+    second = load_second_ldm(shipped_dir("quick") / "ldm.pt", skills)
+    second.ldm.latent_mean += 0.5  # other statistics, so its samples differ from the LDM's
+    kw = dict(samples=3, seed=4, start="samples", fill_budget=True, run_budget=12)
+    share = dict(first_second_ldm=2, follow_best_prior=True, second_ldm_in_rounds=True)
+    plain, one = CountingToy(5), CountingToy(5)
+    DCubed(skills, plain, None, DCubedConfig(**kw).fit_budget(12)).run()
+    cfg = DCubedConfig(**kw, **share).fit_budget(12)
+    assert not cfg.uses_second_ldm() and cfg.first_second_ldm_count(0) == 0
+    DCubed(skills, one, None, cfg).run()  # no second LDM given, none needed
+    assert len(one.seen) == len(plain.seen) and all(np.array_equal(a, b) for a, b in zip(one.seen, plain.seen))
+    rounds = DCubedConfig(**kw, **share).fit_budget(24)
+    assert rounds.restarts == 2 and rounds.uses_second_ldm() and rounds.first_second_ldm_count(1) == 2
+    with pytest.raises(ValueError, match="second LDM"):
+        DCubed(skills, CountingToy(5), None, rounds)
+    both, alone = CountingToy(5), CountingToy(5)
+    DCubed(skills, both, None, rounds, second_ldm=second).run()
+    DCubed(skills, alone, None, DCubedConfig(**kw).fit_budget(24)).run()
+    assert not np.allclose(both.seen[0][3:], alone.seen[0][3:], atol=1e-3)  # its samples in the first batch
+    # the rows' digest: at one round the second LDM's settings are not read, in rounds they are
+    base = dict(planning.optimiser_settings("dcubed", "quick"))
+    base = {k: v for k, v in base.items() if k not in planning.SECOND_LDM_SETTINGS}
+    with_share = dict(base, second_ldm="ldm_command.pt", **share)
+    digests = {}
+    for name, settings in (("base", base), ("share", with_share)):
+        monkeypatch.setattr(planning, "optimiser_settings", lambda method, profile, s=settings: dict(s))
+        digests[name] = [planning.settings_digest("dcubed", "quick", "rope", budget=b) for b in (30, 90)]
+    assert digests["base"][0] == digests["share"][0] and digests["base"][1] != digests["share"][1]
+
+
 def test_a_plan_loads_the_second_ldm_its_settings_name():
     """optim.dcubed.second_ldm names the second LDM's checkpoint in the skills' folder; a config that draws from a
     second LDM without naming one is refused with what to set."""

@@ -42,9 +42,11 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   priors, and everything after it refines with the LDM, so the tasks its calm prior suits keep most of it.
   With `follow_best_prior` the refinement is carried by the LDM whose sample is the best so far instead: the
   two LDMs are one mixture prior, and a sample's later steps stay with the component it was drawn from.
-  (Measured with an LDM of command play: off; the command LDM in place of the LDM did better at 30 and was level
-  on the mean at 90, with Rope higher and Dumpling lower at both, docs/eval/README.md, nineteenth and twentieth
-  parts.)
+  With `second_ldm_in_rounds` all of this applies only where the budget runs in rounds: a run of one round
+  has one refinement, which goes to whichever sample won the first batch. (Measured with an LDM of command
+  play, 10 of each round's 31 screened candidates with follow_best_prior: at 90 on all 36 cells Rope +0.124,
+  the other tasks level; at 30 Rope 0.289 -> 0.250. On in the quick profile for budgets in rounds:
+  docs/eval/README.md, nineteenth to twenty-second parts.)
 * `second_ldm_rounds` (with rounds; needs a `second_ldm`) -- those rounds are the second LDM's own: their whole
   first batch is its samples, their refinement re-noises the round's own best and is carried by the second LDM,
   and that best joins the pool when the round ends; the other rounds go on as without (with follow_best_prior,
@@ -168,6 +170,10 @@ class DCubedConfig:
     # with first_second_ldm -- each round's evaluations after its first are carried by the LDM that drew the lowest-
     # cost latents so far (the second LDM's, or the LDM's), not always by the LDM
     follow_best_prior: bool = False
+    # first_second_ldm and second_ldm_rounds only where the budget runs in rounds (restarts > 1): a run of one
+    # round draws from the LDM alone (its one refinement goes to whichever sample won the first batch, and at 30 a
+    # command sample that wins it took Rope from 0.289 to 0.250: docs/eval/README.md, twenty-second part)
+    second_ldm_in_rounds: bool = False
     fill_budget: bool = False  # fit_budget gives the first evaluation what K evaluations of B leave over
     # fill_budget -- the first evaluation's least share of a budget (fit_budget); K evaluations of B take what is
     # left, and what they leave goes to the first batch too. 0: K as many as fit, the first batch what remains
@@ -231,7 +237,7 @@ class DCubedConfig:
         self.second_ldm_rounds = tuple(int(r) for r in self.second_ldm_rounds)
         if any(r < 0 for r in self.second_ldm_rounds):
             raise ValueError(f"dcubed: second_ldm_rounds are round numbers >= 0 (got {self.second_ldm_rounds})")
-        if self.follow_best_prior and not self.uses_second_ldm():
+        if self.follow_best_prior and not (self.first_second_ldm or self.second_ldm_rounds):
             raise ValueError("dcubed: follow_best_prior chooses between the LDM and a second one (first_second_ldm "
                              "or second_ldm_rounds)")
         if self.schedule == "strided" and self.start != "noise":
@@ -326,11 +332,18 @@ class DCubedConfig:
     def first_second_ldm_count(self, r: int = 0) -> int:
         """Round r's first batch's samples of the second LDM: all that the iid ones leave in second_ldm_rounds,
         else first_second_ldm, at most that."""
+        if not self.second_ldm_active():
+            return 0
         left = self.first_drawn() - self.first_iid_count()
         return left if r in self.second_ldm_rounds else min(self.first_second_ldm, left)
 
+    def second_ldm_active(self) -> bool:
+        """Whether the second LDM's settings apply to this run: always, or with second_ldm_in_rounds only where
+        the budget runs in rounds (after fit_budget)."""
+        return not (self.second_ldm_in_rounds and self.restarts == 1)
+
     def uses_second_ldm(self) -> bool:
-        return bool(self.first_second_ldm or self.second_ldm_rounds)
+        return bool(self.first_second_ldm or self.second_ldm_rounds) and self.second_ldm_active()
 
     def steps_for_budget(self, budget: int) -> int:
         """The most evaluations whose rollouts fit the budget (at least 1)."""
@@ -514,7 +527,7 @@ class DCubed:
             self._mu_best, self._c_best = None, np.inf
             self._pending_mean = None  # a mean whose rollout waits for the next batch (see _select)
             self._ldm = self.skills.ldm  # the LDM that carries the samples down (follow_best_prior may switch)
-            own = r in cfg.second_ldm_rounds  # the second LDM's own round: it refines its own best
+            own = cfg.uses_second_ldm() and r in cfg.second_ldm_rounds  # the second LDM's own round: it refines its own best
             pooled, self._pooled_cost = (self._best, self._best_from_second), self._best[1] if own else np.inf
             if own:
                 self._best = (None, np.inf)
@@ -613,7 +626,7 @@ class DCubed:
 
     def _follow_best_prior(self):
         """follow_best_prior: the rest of the round is carried by the LDM that drew the best latents so far."""
-        if self.cfg.follow_best_prior or self._restart in self.cfg.second_ldm_rounds:
+        if self.cfg.uses_second_ldm() and (self.cfg.follow_best_prior or self._restart in self.cfg.second_ldm_rounds):
             self._ldm = self.second_ldm if self._best_from_second else self.skills.ldm
 
     def _renoised_best(self, i):

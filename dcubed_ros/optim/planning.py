@@ -165,6 +165,10 @@ def optimiser_settings(method: str, profile: str) -> dict:
 # settings only a two-hand task reads: a one-hand task's rows do not change with them
 TWO_HAND_SETTINGS = ("coupled_hands",)
 
+# D-Cubed's settings of a second LDM: with second_ldm_in_rounds a run of one round reads none of them
+SECOND_LDM_SETTINGS = ("first_second_ldm", "second_ldm_rounds", "second_ldm", "follow_best_prior",
+                       "second_ldm_in_rounds")
+
 # A code change that alters what a method's settings produce (the same settings and seed, other samples) bumps
 # the method's revision here; it enters the digest from 2 on, so the rows of an earlier revision become
 # another measurement, as a changed setting makes them. D-Cubed's 2 (commit 4e4b244): the first batch's extra
@@ -181,7 +185,7 @@ def settings_digest(method: str, profile: str, task: str | None = None, without_
     not read are left out too (TWO_HAND_SETTINGS on a one-hand task); `without_two_hand` leaves them out for
     every task (the settings as they were before those existed). With `budget`, a method's run_budget enters
     as the restarts it makes at that budget, and not at all where it makes one run (budget 30 of run_budget
-    30 is the run without it; nor does fresh_rounds then). A method's CODE_REVISIONS entry enters too; with
+    30 is the run without it; nor does fresh_rounds then, nor SECOND_LDM_SETTINGS with second_ldm_in_rounds). A method's CODE_REVISIONS entry enters too; with
     `revision` the digest is the one that revision's code recorded (1: the first, as rows from before
     revisions were recorded)."""
     import hashlib
@@ -196,8 +200,11 @@ def settings_digest(method: str, profile: str, task: str | None = None, without_
         restarts = restarts_for(budget, settings.pop("run_budget"))
         if restarts > 1:
             settings["restarts"] = restarts
-        else:  # one round: how later rounds would go changes nothing
+        else:  # one round: how later rounds would go changes nothing, nor a second LDM kept for rounds
             settings.pop("fresh_rounds", None)
+            if settings.get("second_ldm_in_rounds"):
+                for key in SECOND_LDM_SETTINGS:
+                    settings.pop(key, None)
     revision = CODE_REVISIONS.get(method, 1) if revision is None else int(revision)
     if revision > 1:
         settings["code_revision"] = revision
@@ -390,6 +397,8 @@ def make_plan(req: PlanRequest, progress=None, should_stop=None, skills=None) ->
                 kwargs["screen_problem"] = screen_problem = Problem(
                     req.task, req.goal_index, req.profile, n_envs=cfg.screened_count(), arch=req.arch, base=base,
                     goal=goal, screen=True)
+            if getattr(cfg, "first_second_ldm", 0):  # Diffusion-ES's share of the second LDM in every population
+                kwargs["second_ldm"] = second_ldm
             result = run_in_rounds(lambda c, sk=skills: opt_cls(problem, c, skills=sk, **kwargs), cfg, progress,
                                    should_stop, second_ldm)
         final = score_problem.rollout(result.actions[None])[0]
