@@ -411,18 +411,6 @@ def test_a_baselines_second_ldm_rounds_run_with_the_second_ldms_skills(method, s
         run_in_rounds(make, cfg)
 
 
-class RecordingToy(ToyProblem):
-    """ToyProblem that keeps every batch it rolls out."""
-
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.seen = []
-
-    def evaluate(self, actions):
-        self.seen.append(np.array(actions))
-        return super().evaluate(actions)
-
-
 def test_diffusion_es_draws_a_share_of_its_population_from_a_second_ldm_and_each_member_keeps_its_ldm(
         skills, skill_target):
     """first_second_ldm: the last members of the initial population are the second LDM's (read in the LDM's
