@@ -33,6 +33,25 @@ def test_the_shipped_play_data_is_what_the_generator_makes(full):
     np.testing.assert_allclose(shipped.q0, full.q0, rtol=0, atol=1e-9)
 
 
+def test_the_shipped_command_play_is_what_the_generator_makes_and_what_the_command_ldm_learned():
+    """D-Cubed's second prior (optim.dcubed.second_ldm) is an LDM trained on the shipped command play (its
+    COMMANDS.md command); the file is what the generator makes with those settings, to the same tolerance as
+    the play data's, and the checkpoint records the file's data."""
+    from dcubed_ros.optim.planning import optimiser_settings
+    from dcubed_ros.skills import checkpoint as ckpt
+    from dcubed_ros.skills.pretrained import shipped_dir
+    from dcubed_ros.skills.settings import DATA_ROOT
+
+    shipped = PlayData.load(DATA_ROOT / "play" / "play_command.npz")
+    made = generate(150000, seed=0, brisk_fraction=0.4, brisk_style="command")
+    np.testing.assert_array_equal(shipped.starts, made.starts)
+    np.testing.assert_allclose(shipped.actions, made.actions, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(shipped.q0, made.q0, rtol=0, atol=1e-9)
+    name = optimiser_settings("dcubed", "quick")["second_ldm"]
+    learned = ckpt.load(shipped_dir("quick") / name, "ldm", profile="quick")
+    assert learned["dataset"]["hash"] == shipped.hash() and learned["dataset"]["steps"] == 150000
+
+
 def test_shapes_and_action_bounds(full):
     assert full.actions.shape == (50000, 22) and full.actions.dtype == np.float32
     assert full.n_episodes == 50 and full.starts[-1] == 50000 and full.q0.shape == (50, 16)
