@@ -194,17 +194,19 @@ def settings_digest(method: str, profile: str, task: str | None = None, without_
     if without_two_hand or (task is not None and get_task(task).n_hands < 2):
         unread += TWO_HAND_SETTINGS
     settings = {k: v for k, v in optimiser_settings(method, profile).items() if k not in unread}
+    one_round = int(settings.get("restarts", 1)) <= 1 and not settings.get("run_budget")
     if budget and settings.get("run_budget"):
         from .dcubed import restarts_for
 
         restarts = restarts_for(budget, settings.pop("run_budget"))
+        one_round = restarts <= 1
         if restarts > 1:
             settings["restarts"] = restarts
-        else:  # one round: how later rounds would go changes nothing, nor a second LDM kept for rounds
+        else:  # one round: how later rounds would go changes nothing
             settings.pop("fresh_rounds", None)
-            if settings.get("second_ldm_in_rounds"):
-                for key in SECOND_LDM_SETTINGS:
-                    settings.pop(key, None)
+    if one_round and settings.get("second_ldm_in_rounds"):  # nor a second LDM kept for rounds
+        for key in SECOND_LDM_SETTINGS:
+            settings.pop(key, None)
     revision = CODE_REVISIONS.get(method, 1) if revision is None else int(revision)
     if revision > 1:
         settings["code_revision"] = revision
