@@ -527,7 +527,8 @@ class DCubed:
             self._mu_best, self._c_best = None, np.inf
             self._pending_mean = None  # a mean whose rollout waits for the next batch (see _select)
             self._ldm = self.skills.ldm  # the LDM that carries the samples down (follow_best_prior may switch)
-            own = cfg.uses_second_ldm() and r in cfg.second_ldm_rounds  # the second LDM's own round: it refines its own best
+            # the second LDM's own round: it refines its own best
+            own = cfg.uses_second_ldm() and r in cfg.second_ldm_rounds
             pooled, self._pooled_cost = (self._best, self._best_from_second), self._best[1] if own else np.inf
             if own:
                 self._best = (None, np.inf)

@@ -185,9 +185,9 @@ def settings_digest(method: str, profile: str, task: str | None = None, without_
     not read are left out too (TWO_HAND_SETTINGS on a one-hand task); `without_two_hand` leaves them out for
     every task (the settings as they were before those existed). With `budget`, a method's run_budget enters
     as the restarts it makes at that budget, and not at all where it makes one run (budget 30 of run_budget
-    30 is the run without it; nor does fresh_rounds then, nor SECOND_LDM_SETTINGS with second_ldm_in_rounds). A method's CODE_REVISIONS entry enters too; with
-    `revision` the digest is the one that revision's code recorded (1: the first, as rows from before
-    revisions were recorded)."""
+    30 is the run without it; nor does fresh_rounds then, nor SECOND_LDM_SETTINGS with second_ldm_in_rounds).
+    A method's CODE_REVISIONS entry enters too; with `revision` the digest is the one that revision's code
+    recorded (1: the first, as rows from before revisions were recorded)."""
     import hashlib
 
     unread = ("budget", "default_budget")
