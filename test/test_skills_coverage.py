@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from dcubed_ros.skills.coverage import main, reconstruct
+from dcubed_ros.skills.coverage import invert, main, reconstruct
 from dcubed_ros.skills.pretrained import load_skills, load_vae
 from dcubed_ros.skills.settings import shipped_dir
 from dcubed_ros.sim import goals as goal_store
@@ -40,13 +40,38 @@ def test_each_hand_is_rebuilt_from_its_own_actions(skills):
 
 
 def test_the_command_measures_a_vae_on_its_own(capsys):
-    """`coverage --vae FILE --demos 3` rolls out Flip's fourth demonstration and its reconstruction: the
-    shipped VAE keeps most of that demonstration's improvement (0.94 of it in docs/skills.md's table)."""
-    assert main(["--vae", str(shipped_dir("quick") / "vae.pt"), "--tasks", "flip", "--demos", "3"]) == 0
+    """`coverage --vae FILE --demos 3 --invert 100` rolls out Flip's fourth demonstration, its reconstruction
+    and the decoder's best one: the shipped VAE keeps most of that demonstration's improvement (0.94 of it in
+    docs/skills.md's table), and the fitted latents reproduce its actions at least as closely."""
+    assert main(["--vae", str(shipped_dir("quick") / "vae.pt"), "--tasks", "flip", "--demos", "3",
+                 "--invert", "100"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| flip |")]
     assert len(rows) == 1
-    demo_improvement, share = float(rows[0].split("|")[3]), float(rows[0].split("|")[5])
+    cells = rows[0].split("|")
+    demo_improvement, share, mse, fitted_share, fitted_mse = (float(cells[k]) for k in (3, 5, 6, 7, 8))
     assert demo_improvement > 0.5 and share > 0.7, rows[0]
+    assert 0.0 <= fitted_share and fitted_mse <= mse, rows[0]
+
+
+def test_the_decoders_best_finds_a_motion_the_decoder_can_make_where_the_encoder_misses_it(skills):
+    """Inversion answers "can any latents make this motion?": for actions the decoder itself made from latents
+    off the encoder's map, the fit recovers them far more closely than encoding does; with no steps it is the
+    encoder's reconstruction, and it never ends worse than where it started."""
+    demo = goal_store.load("folding", "quick")["actions"][:1].astype(np.float64)
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        z = skills.vae.encode_trajectory(torch.as_tensor(demo, dtype=torch.float32))
+        made = skills.vae.decode_trajectory(z + 0.7 * torch.randn(z.shape, generator=g)).numpy().astype(np.float64)
+    encoded = np.mean((reconstruct(skills.vae, made, 1, False) - made) ** 2)
+    trainable = [q.requires_grad for q in skills.vae.parameters()]
+    start, rms, encoder_rms = invert(skills.vae, made, 1, False, steps=0)
+    np.testing.assert_allclose(start, reconstruct(skills.vae, made, 1, False), atol=1e-6)
+    np.testing.assert_allclose(rms, encoder_rms)
+    fitted, _, _ = invert(skills.vae, made, 1, False, steps=300)
+    assert np.mean((fitted - made) ** 2) < 0.01 * encoded, (np.mean((fitted - made) ** 2), encoded)
+    on_demo, _, _ = invert(skills.vae, demo, 1, False, steps=50)
+    assert np.mean((on_demo - demo) ** 2) <= np.mean((reconstruct(skills.vae, demo, 1, False) - demo) ** 2)
+    assert [q.requires_grad for q in skills.vae.parameters()] == trainable  # the VAE is left as it was
 
 
 def test_a_missing_vae_names_the_file(tmp_path, capsys):
@@ -59,6 +84,12 @@ def test_a_missing_vae_names_the_file(tmp_path, capsys):
 def test_a_task_or_demonstration_that_is_not_there_is_named(args, message, capsys):
     assert main(args) == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_negative_number_of_inversion_steps_is_refused(capsys):
+    with pytest.raises(SystemExit):
+        main(["--tasks", "flip", "--invert", "-5"])
+    assert "--invert takes a number of steps >= 0, got -5" in capsys.readouterr().err
 
 
 def test_vae_and_checkpoints_together_are_refused(capsys):
