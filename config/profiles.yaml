@@ -99,8 +99,8 @@ quick:
                                # screen: true (D-Cubed's screened first batch) measured at 30 on all 36 cells:
                                #   -0.047 [-0.115, +0.011]; not adopted (docs/eval/README.md, fifteenth part)
                                # first_second_ldm: 3 (a third of the population from D-Cubed's command LDM,
-                               #   second_ldm: ldm_command.pt) measured at 90 on Rope, Folding, Flip, Wrap (24 cells):
-                               #   -0.066 [-0.145, -0.011] (Flip -0.191, Rope -0.004); not adopted (twenty-third part)
+                               #   second_ldm: ldm_command.pt) measured at 90 on all 36 cells: -0.045 [-0.100, -0.006]
+                               #   (Flip -0.191, Bun +0.025); not adopted (twenty-third and twenty-fourth parts)
     dcubed_raw:                # ablation: the same sampler over a diffusion model of raw actions (no skills)
       samples: 8
       eval_steps: 10
