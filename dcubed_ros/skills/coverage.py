@@ -111,8 +111,8 @@ def task_coverage(task: str, vae: SkillVAE, profile: str = "quick", arch: str | 
     if invert_steps:
         fitted, rms, encoder_rms = invert(vae, demo, spec.n_hands, spec.fixed_base, invert_steps)
         rolled.append(fitted)
-    n = len(idx)
-    sim = make_simulator(task, profile, n_envs=len(rolled) * n, arch=arch)
+    per_set = len(idx)  # rolled out set by set: the demonstrations, then each reconstruction of them
+    sim = make_simulator(task, profile, n_envs=len(rolled) * per_set, arch=arch)
     try:
         final = sim.rollout(np.concatenate(rolled))
     finally:
@@ -121,7 +121,7 @@ def task_coverage(task: str, vae: SkillVAE, profile: str = "quick", arch: str | 
     for j, g in enumerate(idx):
         cost = ShapeCost(data["goals"][g], final.shape[1], profile)
         d0 = float(data["meta"]["d0"][g])
-        theirs, ours, *best = (float(normalised_improvement(d0, cost.metric(final[k * n + j])))
+        theirs, ours, *best = (float(normalised_improvement(d0, cost.metric(final[k * per_set + j])))
                                for k in range(len(rolled)))
         row = {"task": task, "demo": g, "demo_improvement": theirs, "reconstruction_improvement": ours,
                "share": ours / max(theirs, 1e-9), "action_mse": float(np.mean((rolled[1][j] - demo[j]) ** 2))}
