@@ -8,7 +8,7 @@ Variants: strided (the old sampler: K jumps between K of the 200 steps), full (a
 spread from step 199, the paper's start), samplesN (all 200 steps, the first evaluation of B clean samples,
 the best re-noised to step N), prior (no selection inside the reverse process: the budget's worth of clean
 LDM samples, the best returned -- what the guidance adds to plain sampling); a variant may add `-bM` (B = M
-for it), `-fill` (the rollouts K whole evaluations leave over go to the first batch) and `-x0` (evaluations at
+for it), `-lM` (B = M for the evaluations after the first, DCubedConfig.later_samples), `-fill` (the rollouts K whole evaluations leave over go to the first batch) and `-x0` (evaluations at
 steps > 0 roll out the candidates' predicted clean latents) and `-iidN` (N of the first batch are iid N(0, I)
 skill latents, the VAE's prior, instead of LDM samples) and `-secN` (N of the first batch are samples of
 --second-ldm, DCubedConfig.first_second_ldm; `-follow` with it: the refinement carried by the LDM whose
@@ -83,8 +83,10 @@ def variant(name: str, samples: int) -> dict:
             out["clip_x0"] = float(extra[4:]) or None  # clip0: predicted x0 not clamped
         elif extra.startswith("b") and extra[1:].isdigit():
             out["samples"] = int(extra[1:])
+        elif extra.startswith("l") and extra[1:].isdigit():
+            out["later_samples"] = int(extra[1:])
         else:
-            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, fill, shareP, x0, iidN, secN, secrRR, follow, cpP, rN, refine, scrN, every or clipN)")
+            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, lM, fill, shareP, x0, iidN, secN, secrRR, follow, cpP, rN, refine, scrN, every or clipN)")
     return out
 
 

@@ -470,6 +470,28 @@ def test_every_evaluation_can_be_screened_for_the_rollouts_b_real_ones_cost():
     assert not dear.screens_later() and dear.later_batch() == 3 and dear.later_charge() == 3
 
 
+def test_later_evaluations_of_fewer_samples_refine_the_same_first_batch_more_often():
+    """later_samples: the evaluations after the first take fewer candidates, so the budget pays for more of them
+    (at the quick profile's 30: four evaluations of 8 screened where there were three of 17), the first batch
+    is the one the plain config draws, and the run is charged within its budget."""
+    kw = dict(samples=8, start="samples", fill_budget=True, screen=True, screen_every=True, screen_cost=0.35)
+    plain, deep = DCubedConfig(**kw).fit_budget(30), DCubedConfig(**kw, later_samples=5).fit_budget(30)
+    assert (plain.eval_steps, plain.screen_samples, plain.later_batch(), plain.budget()) == (3, 31, 17, 29.75)
+    assert (deep.eval_steps, deep.screen_samples, deep.later_batch(), deep.budget()) == (4, 31, 8, 29.25)
+    skills = load_skills("quick")
+    seen = {}
+    for name, cfg in (("plain", plain), ("deep", deep)):
+        cfg.seed = 4
+        screen, toy = CountingToy(cfg.screen_envs()), CountingToy(cfg.samples + 1)
+        res = DCubed(skills, toy, None, cfg, screen_problem=screen).run()
+        assert res.evaluations == pytest.approx(cfg.budget())
+        seen[name] = screen.seen
+    assert [len(a) for a in seen["plain"]] == [31, 17, 17] and [len(a) for a in seen["deep"]] == [31, 8, 8, 8]
+    np.testing.assert_array_equal(seen["deep"][0], seen["plain"][0])  # the same first batch
+    with pytest.raises(ValueError, match="later_samples"):
+        DCubedConfig(samples=3, later_samples=4)
+
+
 def test_the_screening_simulator_is_coarser_and_scores_the_start_as_the_quick_one_does():
     """Problem(screen=True): the profile's screen_sim (coarser grid, fewer particles) with the same goal; the
     start's in-loop distance to the goal is the quick simulator's to within a tenth."""

@@ -210,6 +210,9 @@ class DCubedConfig:
     # with screen -- every later evaluation is screened too (module doc): as many candidates as B real rollouts
     # pay for (screen_keep real and the rest screened), the screen_keep best of them rolled out for real
     screen_every: bool = False
+    # B of the evaluations after the first (0: B): with screen_every, fewer candidates in each later evaluation
+    # pay for more evaluations of the same first batch (fit_budget), a deeper refinement for a narrower one
+    later_samples: int = 0
 
     def __post_init__(self):
         if self.schedule not in SCHEDULES:
@@ -260,6 +263,10 @@ class DCubedConfig:
                              f"{self.screen_keep}, {self.screen_cost})")
         if self.screen_every and not self.screen:
             raise ValueError("dcubed: screen_every screens the later evaluations as the first batch is (screen)")
+        if not 0 <= self.later_samples <= self.samples or (self.screen_every and 0 < self.later_samples <
+                                                           self.screen_keep):
+            raise ValueError(f"dcubed: later_samples must be 0 (B) or at most B = {self.samples}, and with "
+                             f"screen_every at least screen_keep = {self.screen_keep} (got {self.later_samples})")
         if self.restarts < 1 or self.run_budget < 0:
             raise ValueError(f"dcubed: restarts must be >= 1 and run_budget >= 0 (got {self.restarts}, "
                              f"{self.run_budget})")
@@ -289,23 +296,29 @@ class DCubedConfig:
         """Rollouts the screening of a first batch is charged (0 without screening)."""
         return round(self.screen_samples * self.screen_cost, 9) if self.screening() else 0  # 31 x 0.35: 10.85
 
+    def later_samples_or_b(self) -> int:
+        """The B of each evaluation after the first: later_samples, or B."""
+        return self.later_samples or self.samples
+
     def later_batch(self) -> int:
-        """Candidates of each evaluation after the first: B, or with screen_every as many as B real rollouts pay
-        for when screen_keep of them are rolled out for real and all are screened (8 -> 17 at 0.35 a rollout)."""
+        """Candidates of each evaluation after the first: its B (later_samples_or_b), or with screen_every as many
+        as that many real rollouts pay for when screen_keep of them are rolled out for real and all are
+        screened (8 -> 17 at 0.35 a rollout)."""
+        b = self.later_samples_or_b()
         if self.screen_every and self.screen:
-            return max(self.samples, screens_paid_by(self.samples, self.screen_keep, self.screen_cost))
-        return self.samples
+            return max(b, screens_paid_by(b, self.screen_keep, self.screen_cost))
+        return b
 
     def screens_later(self) -> bool:
         """Whether the evaluations after the first are screened (screen_every, with more candidates than B)."""
-        return self.later_batch() > self.samples
+        return self.later_batch() > self.later_samples_or_b()
 
     def later_charge(self) -> float:
-        """Rollouts an evaluation after the first is charged for its candidates (its mean aside): B, or with
+        """Rollouts an evaluation after the first is charged for its candidates (its mean aside): its B, or with
         screen_every its screening rollouts and its screen_keep real ones (17 x 0.35 + 2 = 7.95)."""
         if self.screens_later():
             return round(self.later_batch() * self.screen_cost + self.screen_keep, 9)
-        return self.samples
+        return self.later_samples_or_b()
 
     def screen_envs(self) -> int:
         """Candidates the screening simulator takes at once: the first batch's, or a later evaluation's."""
