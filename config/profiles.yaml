@@ -66,6 +66,10 @@ quick:
       follow_best_prior: true  #   refinement is carried by the LDM that drew the best so far (a deviation, measured at
       second_ldm_in_rounds: true  # 90 on all 36 cells: Rope +0.124, the others level; at 30 it lost Rope 0.289 ->
                                #   0.250, so one round draws from the LDM alone: docs/eval/README.md, 22nd part)
+                               # later_samples: 5 (the evaluations after the first of 8 screened candidates, not 17:
+                               #   four evaluations at 30, not three, of the same first batch) measured at 30 on all
+                               #   36 cells with the first batch held: -0.029 [-0.058, -0.004] a run (Dumpling -0.077,
+                               #   Folding -0.034); the profile's split stays (docs/eval/README.md, 25th part)
     # baselines get D-Cubed's budget (rollouts); each spends it in whole batches of `samples`
     mppi:
       samples: 30              # the paper's MPPI: 30 samples, a 15-step window receding over the 150 steps

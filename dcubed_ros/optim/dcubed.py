@@ -70,6 +70,11 @@ the paper's Algorithm 1 but for the centre. The deviations, each measured and ea
   each selection is the best of 17 first looks, not of 8 exact ones, and what is kept as the best evaluated
   is still a real rollout.
 
+* `later_samples` (off: B) -- the B of every evaluation after the first. Fewer candidates each (with
+  screen_every: 5 real rollouts' worth, 8 screened, where B = 8 pays for 17) buy more evaluations of the same
+  first batch: at 30 four where there are three. Measured at 30 with the first batch held: a deeper, narrower
+  refinement loses (Dumpling -0.077, Folding -0.034, Bun -0.010; docs/eval/README.md, twenty-fifth part).
+
 * `score: x0` (off by default; measured in docs/eval/README.md) -- an evaluation at a step i > 0 rolls out
   each candidate's clean prediction x0(z_i) (and the mean's) instead of the noisy latents themselves: the
   selection then compares the trajectories the samples are heading for, and every rollout is a plan that
