@@ -4,22 +4,22 @@ normalised improvement of each variant is an A/B (rollouts are the unit of the b
     .venv/bin/python bench/bench_sampler.py --cells flip:0,folding:0 --budget 30 \
         --variants strided,full,samples100 [--samples 8] [--seeds 0] [--checkpoints DIR] [--out rows.jsonl]
 
-Variants: strided (the old sampler: K jumps between K of the 200 steps), full (all 200 steps, evaluations
-spread from step 199, the paper's start), samplesN (all 200 steps, the first evaluation of B clean samples,
-the best re-noised to step N), prior (no selection inside the reverse process: the budget's worth of clean
-LDM samples, the best returned -- what the guidance adds to plain sampling); a variant may add `-bM` (B = M
-for it), `-lM` (B = M for the evaluations after the first, DCubedConfig.later_samples), `-fill` (the rollouts K whole evaluations leave over go to the first batch) and `-x0` (evaluations at
-steps > 0 roll out the candidates' predicted clean latents) and `-iidN` (N of the first batch are iid N(0, I)
-skill latents, the VAE's prior, instead of LDM samples) and `-secN` (N of the first batch are samples of
---second-ldm, DCubedConfig.first_second_ldm; `-follow` with it: the refinement carried by the LDM whose
-sample is the best so far, DCubedConfig.follow_best_prior; `-secrRR` the rounds R, R, ... draw their
-whole first batch from --second-ldm, DCubedConfig.second_ldm_rounds) and `-shareP` (with -fill: the first batch takes at least
-P% of the budget, K fewer evaluations) and `-cpP` (two-hand tasks: P% of every batch move both hands by one
-mirrored skill trajectory, DCubedConfig.coupled_hands) and `-rN` (the budget split into N rounds,
-DCubedConfig.restarts) and `-refine` (with -rN: the rounds after the first refine the best so far, no first
-batch of their own, DCubedConfig.fresh_rounds false) and `-scr` (with -fill: the first batch screened on
-the profile's screening simulator, DCubedConfig.screen; `-scrN` keeps its N best, default 2) and `-every`
-(with -scr: every later evaluation screened too, DCubedConfig.screen_every) and `-clipN` (predicted x0
+Variants: strided (the old sampler: K jumps between K of the 200 steps), full (all 200 steps, evaluations spread
+from step 199, the paper's start), samplesN (all 200 steps, the first evaluation of B clean samples, the best
+re-noised to step N), prior (no selection inside the reverse process: the budget's worth of clean LDM samples, the
+best returned -- what the guidance adds to plain sampling); a variant may add `-bM` (B = M for it), `-lM` (B = M
+for the evaluations after the first, DCubedConfig.later_samples), `-fill` (the rollouts K whole evaluations leave
+over go to the first batch) and `-x0` (evaluations at steps > 0 roll out the candidates' predicted clean latents)
+and `-iidN` (N of the first batch are iid N(0, I) skill latents, the VAE's prior, instead of LDM samples) and
+`-secN` (N of the first batch are samples of --second-ldm, DCubedConfig.first_second_ldm; `-follow` with it: the
+refinement carried by the LDM whose sample is the best so far, DCubedConfig.follow_best_prior; `-secrRR` the
+rounds R, R, ... draw their whole first batch from --second-ldm, DCubedConfig.second_ldm_rounds) and `-shareP`
+(with -fill: the first batch takes at least P% of the budget, K fewer evaluations) and `-cpP` (two-hand tasks: P%
+of every batch move both hands by one mirrored skill trajectory, DCubedConfig.coupled_hands) and `-rN` (the budget
+split into N rounds, DCubedConfig.restarts) and `-refine` (with -rN: the rounds after the first refine the best so
+far, no first batch of their own, DCubedConfig.fresh_rounds false) and `-scr` (with -fill: the first batch
+screened on the profile's screening simulator, DCubedConfig.screen; `-scrN` keeps its N best, default 2) and
+`-every` (with -scr: every later evaluation screened too, DCubedConfig.screen_every) and `-clipN` (predicted x0
 clamped at N normalised units, DCubedConfig.clip_x0; clip0: not clamped), e.g. samples100-b7-fill-x0.
 Each prints one JSON line per run (and appends it to --out).
 """
@@ -86,7 +86,8 @@ def variant(name: str, samples: int) -> dict:
         elif extra.startswith("l") and extra[1:].isdigit():
             out["later_samples"] = int(extra[1:])
         else:
-            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, lM, fill, shareP, x0, iidN, secN, secrRR, follow, cpP, rN, refine, scrN, every or clipN)")
+            raise ValueError(f"unknown variant option {extra!r} in {name!r} (bM, lM, fill, shareP, x0, iidN, secN, "
+                             "secrRR, follow, cpP, rN, refine, scrN, every or clipN)")
     return out
 
 
