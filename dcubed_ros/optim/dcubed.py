@@ -315,7 +315,7 @@ class DCubedConfig:
         return b
 
     def screens_later(self) -> bool:
-        """Whether the evaluations after the first are screened (screen_every, with more candidates than B)."""
+        """Whether the evaluations after the first are screened (screen_every, with more candidates than their B)."""
         return self.later_batch() > self.later_samples_or_b()
 
     def later_charge(self) -> float:
